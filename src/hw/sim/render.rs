@@ -25,16 +25,16 @@
 //! `min_range_m`, at grazing incidence, in the stereo occlusion shadow (the band left of a near
 //! object that the right imager cannot see, `fx·B·(1/z_near − 1/z_far)` pixels wide), randomly at
 //! depth discontinuities, and at random. All randomness comes from one `u64` drawn from the
-//! caller's rng per frame (ChaCha8 seeded from it), so a seed gives the same images bit for bit.
+//! caller's rng per frame, hashed with each pixel's index (SplitMix64) into that pixel's random
+//! bits, so a seed gives the same images bit for bit. The Gaussian comes from a 4096-cell table
+//! of the normal quantile function (tails cut at about ±3.7 sigma).
 //!
 //! Departures from a real D435: no ceiling is modelled (rays above the walls return nothing),
 //! noise is independent per pixel (the real one is spatially correlated by the stereo matcher),
 //! cables render as low bars, and the camera keeps the mount's pitch on ramps (its height follows
 //! the floor under the base origin).
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::world::{Cylinder, HazardKind, Rect2, WallRect, World};
@@ -383,6 +383,7 @@ pub struct DepthRenderer {
     clean: Vec<f32>,
     /// Inverse clean depth (0 = no return), for the discontinuity test.
     inv: Vec<f32>,
+    gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
 
@@ -436,6 +437,7 @@ impl DepthRenderer {
             clean_t: vec![0.0; w * h],
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
+            gauss: GaussTable::new(),
             wall_cache: None,
         }
     }
@@ -830,84 +832,181 @@ impl DepthRenderer {
     }
 
     /// Turns `clean` into the measured image: shadow, edges, noise, quantisation, range, dropout.
+    ///
+    /// One pass per row, right to left (the occlusion shadow is a running minimum from the
+    /// right). Every random choice of a pixel comes from one counter-based hash of (frame seed,
+    /// pixel index), so the result does not depend on the order pixels are visited in and costs
+    /// a few integer operations instead of a stream generator's state updates.
     fn apply_noise(&mut self, frame_seed: u64, out: &mut DepthImage) {
         let n = &self.noise;
         let (w, h) = (self.cols.len(), self.rows_b.len());
-        let mut rng = ChaCha8Rng::seed_from_u64(frame_seed);
         let clean = &self.clean;
         let data = out.data_m_mut();
-        data.copy_from_slice(clean);
-        // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see a point
-        // if a nearer point to its right maps onto the same right-image column.
-        if n.stereo_baseline_m > 0.0 {
-            let fb = self.intr.fx * n.stereo_baseline_m;
-            for v in 0..h {
-                let row = &clean[v * w..(v + 1) * w];
-                let mut min_xr = f64::INFINITY;
-                for i in (0..w).rev() {
-                    let z = row[i] as f64;
-                    if z > 0.0 {
-                        let xr = i as f64 - fb / z;
-                        if min_xr < xr - 0.25 {
-                            data[v * w + i] = 0.0;
-                        }
-                        min_xr = min_xr.min(xr);
-                    }
-                }
-            }
-        }
-        // inverse depth once per pixel: the discontinuity test below reads it 4 times
-        if n.edge_dropout > 0.0 {
+        let shadow = n.stereo_baseline_m > 0.0;
+        let edges = n.edge_dropout > 0.0;
+        // inverse depth once per pixel (vectorised): the shadow needs it once, the
+        // discontinuity test four times
+        if shadow || edges {
             self.inv.clear();
-            self.inv
-                .extend(clean.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }));
+            self.inv.extend(clean.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }));
         }
         let inv = &self.inv;
+        let fb = (self.intr.fx * n.stereo_baseline_m) as f32;
         let thr = n.edge_threshold_rel as f32;
-        let sigma = n.sigma_at_1m_m;
+        let sigma = n.sigma_at_1m_m as f32;
+        let (q, inv_q) = if n.quantization_m > 0.0 {
+            (n.quantization_m as f32, (1.0 / n.quantization_m) as f32)
+        } else {
+            (0.0, 0.0)
+        };
+        let (min_r, max_r) = (n.min_range_m as f32, n.max_range_m as f32);
+        let edge_thr = prob_threshold(n.edge_dropout);
+        let drop_thr = prob_threshold(n.dropout_prob);
+        let gauss = &self.gauss;
         for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let z = data[i] as f64;
+            let row = v * w;
+            let mut min_xr = f32::INFINITY;
+            for u in (0..w).rev() {
+                let i = row + u;
+                let z = clean[i];
                 if z <= 0.0 {
+                    data[i] = 0.0;
                     continue;
                 }
-                if n.edge_dropout > 0.0 {
+                // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see
+                // a point if a nearer point to its right maps onto the same right-image column.
+                if shadow {
+                    let xr = u as f32 - fb * inv[i];
+                    let hidden = min_xr < xr - 0.25;
+                    min_xr = min_xr.min(xr);
+                    if hidden {
+                        data[i] = 0.0;
+                        continue;
+                    }
+                }
+                let hsh = pixel_hash(frame_seed, i as u64);
+                if edges && (hsh & 0xFFFF) < edge_thr {
                     let wi = inv[i];
-                    let mut edge = false;
-                    if u > 0 && u + 1 < w {
-                        let (a, b) = (inv[i - 1], inv[i + 1]);
-                        if a > 0.0 && b > 0.0 && (a - 2.0 * wi + b).abs() > thr * wi {
-                            edge = true;
-                        }
-                    }
-                    if !edge && v > 0 && v + 1 < h {
-                        let (a, b) = (inv[i - w], inv[i + w]);
-                        if a > 0.0 && b > 0.0 && (a - 2.0 * wi + b).abs() > thr * wi {
-                            edge = true;
-                        }
-                    }
-                    if edge && rng.random::<f64>() < n.edge_dropout {
+                    let lim = thr * wi;
+                    let jump = |a: f32, b: f32| a > 0.0 && b > 0.0 && (a - 2.0 * wi + b).abs() > lim;
+                    let edge = (u > 0 && u + 1 < w && jump(inv[i - 1], inv[i + 1]))
+                        || (v > 0 && v + 1 < h && jump(inv[i - w], inv[i + w]));
+                    if edge {
                         data[i] = 0.0;
                         continue;
                     }
                 }
                 let mut zm = z;
                 if sigma > 0.0 {
-                    let g: f64 = StandardNormal.sample(&mut rng);
-                    zm += sigma * z * z * g;
+                    zm += sigma * z * z * gauss.sample(hsh);
                 }
-                if n.quantization_m > 0.0 {
-                    zm = (zm / n.quantization_m).round() * n.quantization_m;
+                if q > 0.0 {
+                    // zm > 0 here or it is rejected below; `as u32` saturates
+                    zm = ((zm * inv_q + 0.5) as u32) as f32 * q;
                 }
-                let dropped = n.dropout_prob > 0.0 && rng.random::<f64>() < n.dropout_prob;
-                data[i] = if dropped || zm < n.min_range_m || zm > n.max_range_m {
+                let dropped = ((hsh >> 16) & 0xFFFF) < drop_thr;
+                data[i] = if dropped || !(min_r..=max_r).contains(&zm) {
                     0.0
                 } else {
-                    zm as f32
+                    zm
                 };
             }
         }
+    }
+}
+
+/// A probability as a threshold on 16 random bits (resolution 1/65536; 1.0 always fires).
+fn prob_threshold(p: f64) -> u64 {
+    (p.clamp(0.0, 1.0) * 65536.0).round() as u64
+}
+
+/// SplitMix64 at counter `i` of stream `seed`: independent 64 random bits per pixel.
+#[inline]
+fn pixel_hash(seed: u64, i: u64) -> u64 {
+    let mut x = seed.wrapping_add(i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// Standard normal samples by table lookup: the inverse normal CDF at 4097 evenly spaced
+/// probabilities, linearly interpolated with 20 more random bits. The tails are cut at about
+/// ±3.7 sigma (probability 1e-4), which a depth sensor's noise never shows anyway; the variance
+/// is within 0.3% of 1.
+#[derive(Debug, Clone)]
+struct GaussTable {
+    /// (value, slope to the next value) per cell.
+    cells: Vec<(f32, f32)>,
+}
+
+impl GaussTable {
+    const BITS: u32 = 12;
+
+    fn new() -> Self {
+        let n = 1usize << Self::BITS;
+        let q: Vec<f64> = (0..=n)
+            .map(|j| inverse_normal_cdf((j as f64 + 0.5) / (n as f64 + 1.0)))
+            .collect();
+        let cells = (0..n).map(|j| (q[j] as f32, (q[j + 1] - q[j]) as f32)).collect();
+        Self { cells }
+    }
+
+    /// Uses bits 32..64 of `hsh` (the low 32 are left for dropout decisions).
+    #[inline]
+    fn sample(&self, hsh: u64) -> f32 {
+        let k = (hsh >> (64 - Self::BITS)) as usize;
+        let frac = ((hsh >> 32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
+        let (a, slope) = self.cells[k];
+        a + slope * frac
+    }
+}
+
+/// The standard normal quantile function, P. J. Acklam's rational approximation (relative
+/// error below 1.2e-9 over (0, 1)); enough for a noise table.
+fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let p = p.clamp(1e-300, 1.0 - 1e-16);
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     }
 }
 
@@ -946,6 +1045,8 @@ fn wall_fingerprint(world: &World) -> u64 {
 mod tests {
     use super::*;
     use crate::hw::sim::world::{BoxObstacle, Hazard};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
     use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
 
     fn d435() -> Intrinsics {
@@ -1307,5 +1408,28 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn gauss_table_is_a_standard_normal() {
+        assert!((inverse_normal_cdf(0.975) - 1.959_963_985).abs() < 1e-8);
+        assert!((inverse_normal_cdf(0.5)).abs() < 1e-12);
+        assert!((inverse_normal_cdf(1e-4) + 3.719_016_485).abs() < 1e-7);
+        let t = GaussTable::new();
+        let n = 200_000u64;
+        let (mut s1, mut s2, mut above2) = (0.0f64, 0.0f64, 0u64);
+        for i in 0..n {
+            let g = t.sample(pixel_hash(7, i)) as f64;
+            s1 += g;
+            s2 += g * g;
+            above2 += (g.abs() > 2.0) as u64;
+        }
+        let mean = s1 / n as f64;
+        let var = s2 / n as f64 - mean * mean;
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.015, "var {var}");
+        // P(|g| > 2) = 0.0455
+        let frac = above2 as f64 / n as f64;
+        assert!((frac - 0.0455).abs() < 0.003, "tail {frac}");
     }
 }
