@@ -18,6 +18,7 @@ use crate::app::episode::{Controller, RobotState};
 use crate::app::telemetry::{Blocker, Command, Commander, LaneStop, LaneView, LocalPolicyKind};
 use crate::config::{check_range, Config, ConfigError};
 use crate::hw::{DepthFrame, VelocityCommand};
+use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::follower::{follow, FollowerInput, FollowerState, FollowerStatus, MorpReport};
 use crate::nav::geom::{Point2, Pose2};
 use crate::nav::morp::{LaneStop as MorpStop, MorpError, MorpOutput, MorpParams, MorpScanner};
@@ -380,6 +381,13 @@ impl Controller for Autonomy {
             self.goal = state.goal;
         }
         self.decide_frame(frame, state.pose, state.velocity, state.stamp_s).cmd
+    }
+
+    /// MORP's lane samples are all this controller reads of a frame.
+    fn depth_pixels(&mut self, intrinsics: &Intrinsics, mount: &CameraMount) -> Option<Vec<u32>> {
+        MorpScanner::new(intrinsics, mount, &self.morp_params)
+            .ok()
+            .map(|s| s.pixel_indices().collect())
     }
 }
 

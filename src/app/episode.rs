@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::hw::sim::collide::Contact;
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::{Battery, Clock, DepthCamera, DepthFrame, DriveBase, Imu, ImuSample, VelocityCommand, WheelTicks};
+use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::geom::Pose2;
 
 /// What a controller knows besides the frame.
@@ -49,6 +50,11 @@ pub trait Controller {
     fn pose_estimate(&self, true_pose: Pose2) -> Pose2 {
         true_pose
     }
+    /// The depth pixels this controller reads (row-major indices), if it reads a fixed set;
+    /// `None` (the default) means it needs whole frames. Asked once, before the first frame.
+    fn depth_pixels(&mut self, _intrinsics: &Intrinsics, _mount: &CameraMount) -> Option<Vec<u32>> {
+        None
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -58,6 +64,9 @@ pub struct EpisodeParams {
     pub platform_factor: f64,
     /// End the episode at the first contact.
     pub stop_on_collision: bool,
+    /// Render whole depth frames even when the controller reads only a fixed pixel set
+    /// ([`Controller::depth_pixels`]); slower, and adds the error model's neighbourhood effects.
+    pub full_frames: bool,
 }
 
 impl Default for EpisodeParams {
@@ -67,6 +76,7 @@ impl Default for EpisodeParams {
             goal_tolerance_m: 0.5,
             platform_factor: 4.0,
             stop_on_collision: true,
+            full_frames: false,
         }
     }
 }
@@ -118,6 +128,10 @@ pub fn run_episode(
     params: &EpisodeParams,
 ) -> EpisodeResult {
     let wall_start = Instant::now();
+    if !params.full_frames {
+        let pixels = controller.depth_pixels(&sim.intrinsics(), &sim.mount());
+        sim.set_depth_pixels(pixels);
+    }
     let mut imu = Vec::new();
     let mut last_command = VelocityCommand::STOP;
     let mut pending: Option<(f64, VelocityCommand)> = None;
@@ -189,6 +203,7 @@ pub fn run_episode(
                     pending = Some((now + latency, cmd));
                 }
             }
+            sim.recycle_image(frame.image);
         }
         // Metrics.
         let pose = sim.true_pose();

@@ -30,6 +30,10 @@ pub struct RunArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Headless: render whole depth frames although MORP reads only its lane samples (slower;
+    /// adds the stereo shadow and edge dropout of the noise model).
+    #[arg(long)]
+    pub full_frames: bool,
     /// Simulated world (overrides `sim.world`): building, room, empty, a map .yaml or a .world file.
     #[arg(long, value_name = "WORLD")]
     pub world: Option<String>,
@@ -108,6 +112,7 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         max_time_s: args.duration_s,
         platform_factor: 0.0,
         stop_on_collision: false,
+        full_frames: args.full_frames,
         ..EpisodeParams::default()
     };
     let result = run_episode(&mut sim, &mut controller, goal, &params);

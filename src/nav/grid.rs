@@ -119,10 +119,26 @@ pub enum CellState {
 }
 
 /// A trinary occupancy grid.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct OccupancyGrid {
     limits: MapLimits,
     cells: Vec<CellState>,
+    /// See [`OccupancyGrid::revision`].
+    revision: u64,
+}
+
+/// Source of grid revisions, unique across the process.
+static NEXT_REVISION: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
+fn fresh_revision() -> u64 {
+    NEXT_REVISION.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Equal limits and cells (the revision is bookkeeping, not content).
+impl PartialEq for OccupancyGrid {
+    fn eq(&self, other: &Self) -> bool {
+        self.limits == other.limits && self.cells == other.cells
+    }
 }
 
 impl OccupancyGrid {
@@ -130,13 +146,25 @@ impl OccupancyGrid {
         Self {
             cells: vec![fill; limits.len()],
             limits,
+            revision: fresh_revision(),
         }
     }
 
     /// Builds a grid from cells in storage order (row 0 = lowest y). Returns `None` when the
     /// length does not match the limits.
     pub fn from_cells(limits: MapLimits, cells: Vec<CellState>) -> Option<Self> {
-        (cells.len() == limits.len()).then_some(Self { limits, cells })
+        (cells.len() == limits.len()).then(|| Self {
+            limits,
+            cells,
+            revision: fresh_revision(),
+        })
+    }
+
+    /// A number that identifies this content: a clone keeps it, every change gets a new one
+    /// (unique in the process), so a cache keyed by it (the renderer's merged wall rectangles)
+    /// is invalidated exactly when the grid changes, without hashing its cells.
+    pub fn revision(&self) -> u64 {
+        self.revision
     }
 
     pub fn limits(&self) -> &MapLimits {
@@ -164,7 +192,10 @@ impl OccupancyGrid {
     pub fn set(&mut self, c: Cell, state: CellState) -> bool {
         match self.limits.index(c) {
             Some(i) => {
-                self.cells[i] = state;
+                if self.cells[i] != state {
+                    self.cells[i] = state;
+                    self.revision = fresh_revision();
+                }
                 true
             }
             None => false,

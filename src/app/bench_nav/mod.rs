@@ -38,6 +38,10 @@ pub struct NavBenchArgs {
     /// Compute-time multiplier standing for the target computer (0 = instantaneous decisions).
     #[arg(long, default_value_t = EpisodeParams::default().platform_factor)]
     pub platform_factor: f64,
+    /// Render whole depth frames although the policy reads only MORP's lane samples (slower;
+    /// adds the stereo shadow and edge dropout of the noise model).
+    #[arg(long)]
+    pub full_frames: bool,
     /// Folder for per-episode trajectory CSVs and the suite's SVG picture.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -80,12 +84,19 @@ pub struct NavBenchReport {
 }
 
 /// Runs one episode with the named policy.
-pub fn run_one(cfg: &Config, policy: &str, ep: &Episode, platform_factor: f64) -> anyhow::Result<EpisodeResult> {
+pub fn run_one(
+    cfg: &Config,
+    policy: &str,
+    ep: &Episode,
+    platform_factor: f64,
+    full_frames: bool,
+) -> anyhow::Result<EpisodeResult> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
     let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
     let params = EpisodeParams {
         platform_factor,
+        full_frames,
         ..EpisodeParams::default()
     };
     match policy {
@@ -108,8 +119,8 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
     let episodes = build_suite(&args.suite, args.seed, args.episodes, &args.data)?;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
-        let r =
-            run_one(cfg, &args.policy, &ep, args.platform_factor).with_context(|| format!("episode {}", ep.name))?;
+        let r = run_one(cfg, &args.policy, &ep, args.platform_factor, args.full_frames)
+            .with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
     Ok((aggregate(args, &results), results))

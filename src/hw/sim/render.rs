@@ -474,11 +474,15 @@ impl DepthRenderer {
             return;
         }
         self.render_clean(world, people, world_from_base);
-        // transpose column-major clean depth into row-major
-        for u in 0..w {
-            let col = &self.clean_t[u * h..(u + 1) * h];
-            for (v, z) in col.iter().enumerate() {
-                self.clean[v * w + u] = *z;
+        // transpose column-major clean depth into row-major, 16 columns (one cache line of
+        // output) at a time
+        for u0 in (0..w).step_by(16) {
+            let u1 = (u0 + 16).min(w);
+            for v in 0..h {
+                let dst = &mut self.clean[v * w + u0..v * w + u1];
+                for (k, z) in dst.iter_mut().enumerate() {
+                    *z = self.clean_t[(u0 + k) * h + v];
+                }
             }
         }
         self.apply_noise(frame_seed, out);
@@ -512,9 +516,33 @@ impl DepthRenderer {
         let mut prims = std::mem::take(&mut self.prims);
         prims.clear();
         self.carved.clear();
-        let rect_prim = |cx: f64, cy: f64, yaw: f64, hx: f64, hy: f64, z: [f64; 4]| -> Option<Prim> {
+        // The columns' azimuth wedge: a primitive wholly outside either boundary half-plane is
+        // never seen (a cheap cull before any trigonometry; the exact per-column cull follows).
+        let wedge = (!self.no_column_culling).then(|| {
+            let az_max = self.cols.first().map(|c| c.az_hi).unwrap_or(0.0);
+            let az_min = self.cols.last().map(|c| c.az_lo).unwrap_or(0.0);
+            (az_max.sin_cos(), az_min.sin_cos())
+        });
+        let outside_wedge = |pts: &[Point2<f64>; 4]| -> bool {
+            let Some(((sl, cl), (sr, cr))) = wedge else {
+                return false;
+            };
+            pts.iter().all(|p| cl * p.y - sl * p.x > 0.0) || pts.iter().all(|p| cr * p.y - sr * p.x < 0.0)
+        };
+        let rect_prim = |cx: f64, cy: f64, (sin, cos): (f64, f64), hx: f64, hy: f64, z: [f64; 4]| -> Option<Prim> {
             let (ccx, ccy) = to_cam(cx, cy);
-            let r = Rect2::new(ccx, ccy, yaw - pose.yaw_rad, hx, hy);
+            // bounding-circle range cull first
+            if ccx.hypot(ccy) - hx.hypot(hy) > reach {
+                return None;
+            }
+            let r = Rect2 {
+                cx: ccx,
+                cy: ccy,
+                cos,
+                sin,
+                hx: hx.abs(),
+                hy: hy.abs(),
+            };
             let near_h = r.distance_to_point(Point2::new(0.0, 0.0));
             if near_h > reach {
                 return None;
@@ -522,9 +550,13 @@ impl DepthRenderer {
             let (full, az_c, az_half) = if near_h <= 0.0 {
                 (true, 0.0, 0.0)
             } else {
+                let corners = r.corners();
+                if outside_wedge(&corners) {
+                    return None;
+                }
                 let az_c = ccy.atan2(ccx);
                 let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-                for p in r.corners() {
+                for p in corners {
                     let d = crate::nav::geom::wrap_angle(p.y.atan2(p.x) - az_c);
                     lo = lo.min(d);
                     hi = hi.max(d);
@@ -550,19 +582,22 @@ impl DepthRenderer {
                 full,
             })
         };
+        // in the camera frame, world-axis-aligned walls are all rotated by -yaw
+        let wall_rot = (-pose.yaw_rad).sin_cos();
         let wall_h = world.wall_height_m;
-        let walls: Vec<WallRect> = self.walls(world).to_vec();
-        for wr in &walls {
+        self.walls(world);
+        let walls: &[WallRect] = self.wall_cache.as_ref().map(|(_, r)| r.as_slice()).unwrap_or(&[]);
+        for wr in walls {
             let (cx, cy) = ((wr.x_min_m + wr.x_max_m) / 2.0, (wr.y_min_m + wr.y_max_m) / 2.0);
             let (hx, hy) = ((wr.x_max_m - wr.x_min_m) / 2.0, (wr.y_max_m - wr.y_min_m) / 2.0);
-            prims.extend(rect_prim(cx, cy, 0.0, hx, hy, [0.0, 0.0, wall_h, 0.0]));
+            prims.extend(rect_prim(cx, cy, wall_rot, hx, hy, [0.0, 0.0, wall_h, 0.0]));
         }
         for b in &world.boxes {
             let z = [b.base_z_m, 0.0, b.top_z_m(), 0.0];
             prims.extend(rect_prim(
                 b.center_x_m,
                 b.center_y_m,
-                b.yaw_rad,
+                (b.yaw_rad - pose.yaw_rad).sin_cos(),
                 b.size_x_m / 2.0,
                 b.size_y_m / 2.0,
                 z,
@@ -614,7 +649,14 @@ impl DepthRenderer {
                 HazardKind::Hole => ([-HOLE_DEPTH_M, 0.0, 0.0, 0.0], true),
                 _ => continue, // zero height: nothing to see
             };
-            if let Some(p) = rect_prim(hz.center_x_m, hz.center_y_m, hz.yaw_rad, hx, hy, z) {
+            if let Some(p) = rect_prim(
+                hz.center_x_m,
+                hz.center_y_m,
+                (hz.yaw_rad - pose.yaw_rad).sin_cos(),
+                hx,
+                hy,
+                z,
+            ) {
                 if carved {
                     if let Shape::Rect {
                         cx,
@@ -696,12 +738,10 @@ impl DepthRenderer {
         }
     }
 
-    /// Ray casts the clean z-depth into `clean_t` (column-major); 0 = no return.
-    fn render_clean(&mut self, world: &World, people: &[Cylinder], pose: Pose2) {
+    /// This frame's camera-frame geometry, after [`Self::prepare`].
+    fn frame_geom(&mut self, world: &World, people: &[Cylinder], pose: Pose2) -> FrameGeom {
         let oz = self.prepare(world, people, pose);
-        let h = self.rows_b.len();
         let (s, c) = self.mount.pitch_down_rad.sin_cos();
-        let cos_limit = self.noise.max_incidence_deg.to_radians().cos();
         // floor bounds in the camera frame
         let (cam, _) = self.camera_origin(world, pose);
         let floor_rect = world.floor_bounds_m.map(|[x0, y0, x1, y1]| {
@@ -715,6 +755,103 @@ impl DepthRenderer {
                 (y1 - y0) / 2.0,
             )
         });
+        let cos_limit = self.noise.max_incidence_deg.to_radians().cos();
+        FrameGeom {
+            oz,
+            sin_p: s,
+            cos_p: c,
+            floor_rect,
+            cos_limit_sq: cos_limit * cos_limit,
+        }
+    }
+
+    /// The ray direction of pixel (column a = (u - cx)/fx, row b = (v - cy)/fy) in the camera's
+    /// horizontal frame, scaled so that its optical-axis component is 1 (t = z-depth).
+    #[inline]
+    fn ray(g: &FrameGeom, a: f64, b: f64) -> [f64; 3] {
+        [g.cos_p - g.sin_p * b, -a, -g.sin_p - g.cos_p * b]
+    }
+
+    /// Where the ray meets the floor (or a carved region's inside), with the surface normal.
+    #[inline]
+    fn floor_hit(&self, g: &FrameGeom, d: [f64; 3]) -> (f64, [f64; 3]) {
+        let mut best_t = f64::INFINITY;
+        let mut best_n = [0.0, 0.0, 1.0];
+        if d[2] < 0.0 {
+            let t0 = -g.oz / d[2];
+            let p = Point2::new(t0 * d[0], t0 * d[1]);
+            if g.floor_rect.is_none_or(|r| r.contains(p)) {
+                best_t = t0;
+                for cv in &self.carved {
+                    if cv.rect.contains(p) {
+                        if let Some(h2) = cv.prim.shape.hit2(d[0], d[1]) {
+                            if let Some((_, _, t_exit, n_exit)) = cv.prim.clip(&h2, g.oz, d[2]) {
+                                best_t = t_exit.max(t0);
+                                best_n = n_exit;
+                            }
+                        }
+                        break;
+                    }
+                }
+            }
+        }
+        (best_t, best_n)
+    }
+
+    /// Walks a column's near-to-far candidate list for one ray, starting from the best hit so
+    /// far; stops at the first candidate that cannot be nearer.
+    #[inline]
+    fn prims_hit(&self, items: &[u32], g: &FrameGeom, d: [f64; 3], best: (f64, [f64; 3])) -> (f64, [f64; 3]) {
+        let (mut best_t, mut best_n) = best;
+        let dh2 = d[0] * d[0] + d[1] * d[1];
+        for &i in items {
+            let p = &self.prims[i as usize];
+            if best_t.is_finite() && p.near_h * p.near_h >= best_t * best_t * dh2 {
+                break;
+            }
+            if let Some(h2) = p.shape.hit2(d[0], d[1]) {
+                if let Some((t_in, n_in, t_out, _)) = p.clip(&h2, g.oz, d[2]) {
+                    if t_in > 0.0 && t_in < best_t && t_in <= t_out {
+                        best_t = t_in;
+                        best_n = n_in;
+                    }
+                }
+            }
+        }
+        (best_t, best_n)
+    }
+
+    /// The clean z-depth of a hit: 0 when nothing was hit or the incidence is too grazing.
+    #[inline]
+    fn visible_z(g: &FrameGeom, d: [f64; 3], best_t: f64, best_n: [f64; 3]) -> f32 {
+        if !best_t.is_finite() {
+            return 0.0;
+        }
+        let nd = best_n[0] * d[0] + best_n[1] * d[1] + best_n[2] * d[2];
+        let nn = best_n[0] * best_n[0] + best_n[1] * best_n[1] + best_n[2] * best_n[2];
+        let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        // |cos(incidence)| >= limit  <=>  nd² >= limit² · |n|² · |d|²
+        if nd * nd >= g.cos_limit_sq * nn * dd {
+            best_t as f32
+        } else {
+            0.0
+        }
+    }
+
+    /// The clean z-depth of one pixel by its own ray (any pitch).
+    fn cast_pixel(&self, g: &FrameGeom, u: usize, v: usize) -> f32 {
+        let d = Self::ray(g, self.cols[u].a, self.rows_b[v]);
+        let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        let (t, n) = self.prims_hit(items, g, d, self.floor_hit(g, d));
+        Self::visible_z(g, d, t, n)
+    }
+
+    /// Ray casts the clean z-depth into `clean_t` (column-major); 0 = no return.
+    fn render_clean(&mut self, world: &World, people: &[Cylinder], pose: Pose2) {
+        let g = self.frame_geom(world, people, pose);
+        let oz = g.oz;
+        let h = self.rows_b.len();
+        let (s, c) = (g.sin_p, g.cos_p);
         let mut hits = std::mem::take(&mut self.scratch_hits);
         let mut clean_t = std::mem::take(&mut self.clean_t);
         let mut col_t = vec![f64::INFINITY; h];
@@ -732,33 +869,11 @@ impl DepthRenderer {
             }
             // Pass 1: the floor (and carved regions) per row.
             for (v, &b) in self.rows_b.iter().enumerate() {
-                let d = [c - s * b, -col.a, -s - c * b];
-                let mut best_t = f64::INFINITY;
-                let mut best_n = [0.0, 0.0, 1.0];
-                if d[2] < 0.0 {
-                    let t0 = -oz / d[2];
-                    let p = Point2::new(t0 * d[0], t0 * d[1]);
-                    if floor_rect.is_none_or(|r| r.contains(p)) {
-                        best_t = t0;
-                        for cv in &self.carved {
-                            if cv.rect.contains(p) {
-                                if let Some(h2) = cv.prim.shape.hit2(d[0], d[1]) {
-                                    if let Some((_, _, t_exit, n_exit)) = cv.prim.clip(&h2, oz, d[2]) {
-                                        best_t = t_exit.max(t0);
-                                        best_n = n_exit;
-                                    }
-                                }
-                                break;
-                            }
-                        }
-                    }
-                }
-                col_t[v] = best_t;
-                col_n[v] = best_n;
+                (col_t[v], col_n[v]) = self.floor_hit(&g, Self::ray(&g, col.a, b));
             }
             // Pass 2: the primitives.
             if self.zero_pitch {
-                // Each primitive can only be hit in the rows whose ray height passes through
+                // Each primitive can only be hit in the rows whose ray heights can meet
                 // its vertical extent somewhere along its horizontal interval [t1, t2]: with
                 // z(t) = oz - b t that is b in [(oz - top)/t, (oz - bottom)/t] for some t.
                 for (i, h2) in hits.iter() {
@@ -788,47 +903,65 @@ impl DepthRenderer {
                 }
             } else {
                 for (v, &b) in self.rows_b.iter().enumerate() {
-                    let d = [c - s * b, -col.a, -s - c * b];
-                    let dh2 = d[0] * d[0] + d[1] * d[1];
-                    let (mut best_t, mut best_n) = (col_t[v], col_n[v]);
-                    for &i in items {
-                        let p = &self.prims[i as usize];
-                        if best_t.is_finite() && p.near_h * p.near_h >= best_t * best_t * dh2 {
-                            break;
-                        }
-                        if let Some(h2) = p.shape.hit2(d[0], d[1]) {
-                            if let Some((t_in, n_in, t_out, _)) = p.clip(&h2, oz, d[2]) {
-                                if t_in > 0.0 && t_in < best_t && t_in <= t_out {
-                                    best_t = t_in;
-                                    best_n = n_in;
-                                }
-                            }
-                        }
-                    }
-                    col_t[v] = best_t;
-                    col_n[v] = best_n;
+                    (col_t[v], col_n[v]) = self.prims_hit(items, &g, Self::ray(&g, col.a, b), (col_t[v], col_n[v]));
                 }
             }
             // Pass 3: grazing incidence, output.
             let out_col = &mut clean_t[u * h..(u + 1) * h];
             for (v, &b) in self.rows_b.iter().enumerate() {
-                let d = [c - s * b, -col.a, -s - c * b];
-                let (best_t, best_n) = (col_t[v], col_n[v]);
-                let mut z = 0.0f32;
-                if best_t.is_finite() {
-                    let nd = best_n[0] * d[0] + best_n[1] * d[1] + best_n[2] * d[2];
-                    let nn = best_n[0] * best_n[0] + best_n[1] * best_n[1] + best_n[2] * best_n[2];
-                    let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                    // |cos(incidence)| >= limit  <=>  nd² >= limit² · |n|² · |d|²
-                    if nd * nd >= cos_limit * cos_limit * nn * dd {
-                        z = best_t as f32;
-                    }
-                }
-                out_col[v] = z;
+                out_col[v] = Self::visible_z(&g, Self::ray(&g, col.a, b), col_t[v], col_n[v]);
             }
         }
         self.scratch_hits = hits;
         self.clean_t = clean_t;
+    }
+
+    /// Renders only the listed pixels (row-major indices `v * width + u`, e.g. the samples of
+    /// [`crate::nav::morp::MorpScanner::pixel_indices`]); every other pixel of `out` is invalid.
+    /// For a consumer that reads a few thousand pixels this is about a hundred times cheaper than
+    /// [`Self::render`].
+    ///
+    /// Each listed pixel gets exactly the clean depth, the Gaussian noise, quantisation, range
+    /// limits and random dropout it gets in a full frame (the random bits are a function of the
+    /// frame seed and the pixel index), so it equals the full frame's value wherever the full
+    /// frame kept it. What a sparse frame cannot model are the neighbourhood effects, which need
+    /// the pixels around it: the stereo occlusion shadow and dropout at depth discontinuities.
+    /// Indices outside the image are ignored. Only the listed pixels are written: pass an image
+    /// whose other pixels are invalid (a fresh [`DepthImage::new_invalid`], or one sparse-rendered
+    /// with the same list); an image of another size is replaced by an invalid one first. Draws
+    /// exactly one `u64` from `rng`.
+    pub fn render_sparse(
+        &mut self,
+        world: &World,
+        people: &[Cylinder],
+        world_from_base: Pose2,
+        rng: &mut impl Rng,
+        pixels: &[u32],
+        out: &mut DepthImage,
+    ) {
+        let frame_seed: u64 = rng.random();
+        let (w, h) = (self.cols.len(), self.rows_b.len());
+        if out.width() != w || out.height() != h {
+            *out = DepthImage::new_invalid(w, h);
+        }
+        if w == 0 || h == 0 {
+            return;
+        }
+        let g = self.frame_geom(world, people, world_from_base);
+        let data = out.data_m_mut();
+        let px = PixelNoise::new(&self.noise);
+        for &i in pixels {
+            let i = i as usize;
+            if i >= w * h {
+                continue;
+            }
+            let z = self.cast_pixel(&g, i % w, i / w);
+            data[i] = if z > 0.0 {
+                px.apply(z, pixel_hash(frame_seed, i as u64), &self.gauss)
+            } else {
+                0.0
+            };
+        }
     }
 
     /// Turns `clean` into the measured image: shadow, edges, noise, quantisation, range, dropout.
@@ -848,20 +981,14 @@ impl DepthRenderer {
         // discontinuity test four times
         if shadow || edges {
             self.inv.clear();
-            self.inv.extend(clean.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }));
+            self.inv
+                .extend(clean.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }));
         }
         let inv = &self.inv;
         let fb = (self.intr.fx * n.stereo_baseline_m) as f32;
         let thr = n.edge_threshold_rel as f32;
-        let sigma = n.sigma_at_1m_m as f32;
-        let (q, inv_q) = if n.quantization_m > 0.0 {
-            (n.quantization_m as f32, (1.0 / n.quantization_m) as f32)
-        } else {
-            (0.0, 0.0)
-        };
-        let (min_r, max_r) = (n.min_range_m as f32, n.max_range_m as f32);
         let edge_thr = prob_threshold(n.edge_dropout);
-        let drop_thr = prob_threshold(n.dropout_prob);
+        let px = PixelNoise::new(n);
         let gauss = &self.gauss;
         for v in 0..h {
             let row = v * w;
@@ -896,21 +1023,68 @@ impl DepthRenderer {
                         continue;
                     }
                 }
-                let mut zm = z;
-                if sigma > 0.0 {
-                    zm += sigma * z * z * gauss.sample(hsh);
-                }
-                if q > 0.0 {
-                    // zm > 0 here or it is rejected below; `as u32` saturates
-                    zm = ((zm * inv_q + 0.5) as u32) as f32 * q;
-                }
-                let dropped = ((hsh >> 16) & 0xFFFF) < drop_thr;
-                data[i] = if dropped || !(min_r..=max_r).contains(&zm) {
-                    0.0
-                } else {
-                    zm
-                };
+                data[i] = px.apply(z, hsh, gauss);
             }
+        }
+    }
+}
+
+/// Per-frame camera-frame geometry shared by the full and the sparse renderer.
+#[derive(Debug, Clone, Copy)]
+struct FrameGeom {
+    /// Camera height above the floor plane, meters.
+    oz: f64,
+    sin_p: f64,
+    cos_p: f64,
+    floor_rect: Option<Rect2>,
+    cos_limit_sq: f64,
+}
+
+/// The per-pixel part of the error model (everything but the neighbourhood effects).
+#[derive(Debug, Clone, Copy)]
+struct PixelNoise {
+    sigma: f32,
+    q: f32,
+    inv_q: f32,
+    min_r: f32,
+    max_r: f32,
+    drop_thr: u64,
+}
+
+impl PixelNoise {
+    fn new(n: &DepthNoise) -> Self {
+        let (q, inv_q) = if n.quantization_m > 0.0 {
+            (n.quantization_m as f32, (1.0 / n.quantization_m) as f32)
+        } else {
+            (0.0, 0.0)
+        };
+        Self {
+            sigma: n.sigma_at_1m_m as f32,
+            q,
+            inv_q,
+            min_r: n.min_range_m as f32,
+            max_r: n.max_range_m as f32,
+            drop_thr: prob_threshold(n.dropout_prob),
+        }
+    }
+
+    /// Noise, quantisation, random dropout and range limits for clean depth `z` > 0 with the
+    /// pixel's random bits `hsh` (bits 0..16 are the edge test's, 16..32 dropout, 32..64 noise).
+    #[inline]
+    fn apply(&self, z: f32, hsh: u64, gauss: &GaussTable) -> f32 {
+        let mut zm = z;
+        if self.sigma > 0.0 {
+            zm += self.sigma * z * z * gauss.sample(hsh);
+        }
+        if self.q > 0.0 {
+            // zm > 0 here or it is rejected below; `as u32` saturates
+            zm = ((zm * self.inv_q + 0.5) as u32) as f32 * self.q;
+        }
+        let dropped = ((hsh >> 16) & 0xFFFF) < self.drop_thr;
+        if dropped || !(self.min_r..=self.max_r).contains(&zm) {
+            0.0
+        } else {
+            zm
         }
     }
 }
@@ -1010,44 +1184,22 @@ fn inverse_normal_cdf(p: f64) -> f64 {
     }
 }
 
-/// A content fingerprint of the wall grid (FNV-1a over limits, height and cells), so the merged
-/// wall rectangles are recomputed exactly when the walls change.
+/// Identifies the wall grid's content (its revision), so the merged wall
+/// rectangles are recomputed exactly when the walls change.
 fn wall_fingerprint(world: &World) -> u64 {
-    const P: u64 = 0x0100_0000_01b3;
-    let mut hsh: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut mix = |x: u64| {
-        hsh ^= x;
-        hsh = hsh.wrapping_mul(P);
-    };
     match &world.walls {
-        None => mix(0),
-        Some(g) => {
-            let l = g.limits();
-            mix(l.width as u64);
-            mix(l.height as u64);
-            mix(l.resolution_m.to_bits());
-            mix(l.origin_x_m.to_bits());
-            mix(l.origin_y_m.to_bits());
-            // pack 8 cells per word: fast, and exact enough for change detection
-            for chunk in g.cells().chunks(8) {
-                let mut word = 0u64;
-                for (k, s) in chunk.iter().enumerate() {
-                    word |= (*s as u64) << (8 * k);
-                }
-                mix(word);
-            }
-        }
+        None => 0,
+        Some(g) => g.revision(),
     }
-    hsh
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::hw::sim::world::{BoxObstacle, Hazard};
+    use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-    use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
 
     fn d435() -> Intrinsics {
         Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians())
@@ -1431,5 +1583,57 @@ mod tests {
         // P(|g| > 2) = 0.0455
         let frac = above2 as f64 / n as f64;
         assert!((frac - 0.0455).abs() < 0.003, "tail {frac}");
+    }
+
+    #[test]
+    fn sparse_pixels_equal_the_full_frame() {
+        let intr = small();
+        let mut world = crate::hw::sim::procgen::furnished_room(3);
+        world.hazards.push(Hazard {
+            kind: HazardKind::Hole,
+            center_x_m: 2.0,
+            center_y_m: 2.5,
+            yaw_rad: 0.3,
+            length_m: 0.4,
+            width_m: 0.6,
+        });
+        let people = [Cylinder {
+            x_m: 2.5,
+            y_m: 2.0,
+            radius_m: 0.25,
+            height_m: 1.7,
+        }];
+        let pose = Pose2::new(0.9, 2.5, 0.05);
+        let pixels: Vec<u32> = (0..(intr.width * intr.height) as u32).step_by(7).collect();
+        for pitch in [0.0, 0.15] {
+            let per_pixel_only = DepthNoise {
+                stereo_baseline_m: 0.0,
+                edge_dropout: 0.0,
+                ..DepthNoise::d435(&intr, 0.2, 10.0)
+            };
+            for (noise, exact) in [(per_pixel_only, true), (DepthNoise::d435(&intr, 0.2, 10.0), false)] {
+                let mut r = DepthRenderer::new(intr, mount(pitch), noise);
+                let (mut full, mut sparse) = (DepthImage::new_invalid(1, 1), DepthImage::new_invalid(1, 1));
+                r.render(&world, &people, pose, &mut ChaCha8Rng::seed_from_u64(5), &mut full);
+                r.render_sparse(
+                    &world,
+                    &people,
+                    pose,
+                    &mut ChaCha8Rng::seed_from_u64(5),
+                    &pixels,
+                    &mut sparse,
+                );
+                let mut kept = 0;
+                for (i, (f, sp)) in full.data_m().iter().zip(sparse.data_m()).enumerate() {
+                    if i % 7 != 0 {
+                        assert_eq!(*sp, 0.0, "unlisted pixel {i} rendered");
+                    } else if exact || *f != 0.0 {
+                        assert_eq!(f.to_bits(), sp.to_bits(), "pitch {pitch} pixel {i}: {f} vs {sp}");
+                        kept += (*f != 0.0) as usize;
+                    }
+                }
+                assert!(kept > pixels.len() / 2, "only {kept} valid pixels compared");
+            }
+        }
     }
 }

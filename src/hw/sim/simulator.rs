@@ -133,6 +133,16 @@ pub struct Simulator {
     pending_battery: Option<BatteryState>,
     command: VelocityCommand,
     command_stamp_s: f64,
+    /// When set, frames carry only these pixels (see [`Simulator::set_depth_pixels`]).
+    depth_pixels: Option<Vec<u32>>,
+    /// Bumped by every [`Simulator::set_depth_pixels`].
+    depth_pixels_gen: u64,
+    /// A consumed frame's image handed back for the next frame, and whether everything outside
+    /// the current pixel list is known to be invalid in it.
+    spare_image: Option<(DepthImage, bool)>,
+    /// (buffer address, pixel-list generation) of the last sparse frames handed out, so a
+    /// recycled image is known clean outside the list without clearing 1.6 MB per frame.
+    issued_sparse: [(usize, u64); 2],
     first_contact: Option<(f64, Contact)>,
     stats: SimStats,
 }
@@ -184,6 +194,10 @@ impl Simulator {
             pending_battery: None,
             command: VelocityCommand::STOP,
             command_stamp_s: f64::NEG_INFINITY,
+            depth_pixels: None,
+            depth_pixels_gen: 1,
+            spare_image: None,
+            issued_sparse: [(0, 0); 2],
             first_contact: None,
             stats: SimStats::default(),
             sim_cfg,
@@ -271,20 +285,45 @@ impl Simulator {
         }
         if t + eps >= self.next_frame_s {
             self.next_frame_s += 1.0 / self.camera_cfg.rate_hz;
-            let mut image = match self.pending_frame.take() {
+            let (mut image, clean_outside) = match self.pending_frame.take() {
                 Some(old) => {
                     self.stats.frames_dropped += 1;
-                    old.image
+                    let clean = self.is_clean_sparse(&old.image);
+                    (old.image, clean)
                 }
-                None => DepthImage::new_invalid(self.intrinsics.width, self.intrinsics.height),
+                None => self.spare_image.take().unwrap_or_else(|| {
+                    (
+                        DepthImage::new_invalid(self.intrinsics.width, self.intrinsics.height),
+                        true,
+                    )
+                }),
             };
-            self.renderer.render(
-                &self.world,
-                &self.people,
-                self.body.pose,
-                &mut self.rng_camera,
-                &mut image,
-            );
+            match &self.depth_pixels {
+                Some(pixels) => {
+                    if !clean_outside {
+                        image.data_m_mut().fill(0.0);
+                    }
+                    self.renderer.render_sparse(
+                        &self.world,
+                        &self.people,
+                        self.body.pose,
+                        &mut self.rng_camera,
+                        pixels,
+                        &mut image,
+                    );
+                    self.issued_sparse = [
+                        (image.data_m().as_ptr() as usize, self.depth_pixels_gen),
+                        self.issued_sparse[0],
+                    ];
+                }
+                None => self.renderer.render(
+                    &self.world,
+                    &self.people,
+                    self.body.pose,
+                    &mut self.rng_camera,
+                    &mut image,
+                ),
+            }
             self.stats.frames_rendered += 1;
             self.pending_frame = Some(DepthFrame {
                 stamp_s: t,
@@ -292,6 +331,34 @@ impl Simulator {
                 intrinsics: self.intrinsics,
                 mount: self.mount,
             });
+        }
+    }
+
+    /// Restricts the rendered depth to these pixels (row-major indices), every other pixel
+    /// invalid; `None` renders whole frames (the default). For headless runs whose only depth
+    /// consumer reads a known pixel set (MORP's lane samples): about a hundred times cheaper per
+    /// frame, and each listed pixel is what the full frame has there, except for the
+    /// neighbourhood effects of the error model (see `DepthRenderer::render_sparse`).
+    pub fn set_depth_pixels(&mut self, pixels: Option<Vec<u32>>) {
+        self.depth_pixels = pixels;
+        self.depth_pixels_gen += 1;
+    }
+
+    /// Whether `image` is a sparse frame of the current pixel list (so only listed pixels can
+    /// be valid in it).
+    fn is_clean_sparse(&self, image: &DepthImage) -> bool {
+        let key = (image.data_m().as_ptr() as usize, self.depth_pixels_gen);
+        self.depth_pixels.is_some() && self.issued_sparse.contains(&key)
+    }
+
+    /// Hands a consumed frame's image back so the next frame reuses its memory (a fresh
+    /// 848x480 image costs an allocation and hundreds of page faults). Optional. In sparse mode
+    /// a recycled frame of the current pixel list is not cleared again: only its listed pixels
+    /// are rewritten, so a consumer must not write outside the list it declared.
+    pub fn recycle_image(&mut self, image: DepthImage) {
+        if image.width() == self.intrinsics.width && image.height() == self.intrinsics.height {
+            let clean = self.is_clean_sparse(&image);
+            self.spare_image = Some((image, clean));
         }
     }
 

@@ -591,6 +591,13 @@ impl MorpScanner {
         })
     }
 
+    /// Every depth pixel [`Self::scan`] may read (row-major indices `v * width + u`), lane by
+    /// lane from near to far. Fixed for a camera and parameter set, so a renderer can produce
+    /// just these (see `hw::sim::render::DepthRenderer::render_sparse`).
+    pub fn pixel_indices(&self) -> impl Iterator<Item = u32> + '_ {
+        self.samples.iter().map(|s| s.index)
+    }
+
     /// Scans one frame into `out` (its lanes are replaced; capacity is reused).
     pub fn scan(&self, depth: &DepthImage, out: &mut MorpOutput) -> Result<(), MorpError> {
         check_size(depth, &self.intr)?;
