@@ -90,7 +90,7 @@ pub enum Outcome {
     Finished,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrajectoryPoint {
     pub t_s: f64,
     pub x_m: f64,
@@ -98,6 +98,8 @@ pub struct TrajectoryPoint {
     pub yaw_rad: f64,
     pub v_mps: f64,
     pub w_radps: f64,
+    /// Where each person was (world frame), for pictures and failure analysis.
+    pub people_xy_m: Vec<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -221,6 +223,7 @@ pub fn run_episode(
                 yaw_rad: pose.yaw_rad,
                 v_mps: v.linear_mps,
                 w_radps: v.angular_radps,
+                people_xy_m: sim.people().iter().map(|p| [p.x_m, p.y_m]).collect(),
             });
         }
         if params.stop_on_collision && sim.first_contact().is_some() {

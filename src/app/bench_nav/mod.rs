@@ -231,13 +231,21 @@ fn write_outputs(
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (ep, r) in results {
-        let mut csv = String::from("t_s,x_m,y_m,yaw_rad,v_mps,w_radps\n");
+        let mut csv = String::from("t_s,x_m,y_m,yaw_rad,v_mps,w_radps");
+        for k in 0..ep.scenario.people.len() {
+            let _ = write!(csv, ",person{k}_x_m,person{k}_y_m");
+        }
+        csv.push('\n');
         for p in &r.trajectory {
-            let _ = writeln!(
+            let _ = write!(
                 csv,
                 "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4}",
                 p.t_s, p.x_m, p.y_m, p.yaw_rad, p.v_mps, p.w_radps
             );
+            for xy in &p.people_xy_m {
+                let _ = write!(csv, ",{:.4},{:.4}", xy[0], xy[1]);
+            }
+            csv.push('\n');
         }
         let path = dir.join(format!("{}-{}.csv", report.suite, ep.name));
         std::fs::write(&path, csv).with_context(|| format!("writing {}", path.display()))?;

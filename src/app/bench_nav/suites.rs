@@ -10,9 +10,16 @@
 //! - `floor-hazards`: sills, cables, steps and drop-offs between start and goal, things a
 //!   height-band obstacle detector misses.
 //!
+//! - `crossing`: `paper-dynamic` made harder: the pedestrians never stop, they walk back and forth
+//!   across the route for the whole episode.
+//!
 //! The paper does not publish how its "ten worlds per case" were drawn; ours are documented
-//! here and fixed by the seed. Pedestrians walk back and forth between a point on one side of the
-//! route and one on the other, so every one of them crosses the robot's path.
+//! here and fixed by the seed. Each pedestrian walks from a point on one side of the route to a
+//! point on the other, so every one of them crosses the robot's path, and then stands at its
+//! target, as the original Gazebo agents do (they stop within 0.3 m of their target,
+//! `gazebo_experiment_setup.json`); in `crossing` they turn round and walk back instead, again
+//! and again. The original agents start once the robot is 1 m into its route; ours start walking
+//! at once.
 
 use std::path::{Path, PathBuf};
 
@@ -35,13 +42,14 @@ pub struct Episode {
 }
 
 /// The suites `dpoom bench nav --suite` knows.
-pub const SUITES: [&str; 4] = ["paper-dynamic", "paper-static", "original", "floor-hazards"];
+pub const SUITES: [&str; 5] = ["paper-dynamic", "paper-static", "original", "floor-hazards", "crossing"];
 
 /// Builds the episodes of a suite. `episodes` caps how many are returned (the first N in order).
 pub fn build_suite(name: &str, seed: u64, episodes: Option<usize>, data_dir: &Path) -> anyhow::Result<Vec<Episode>> {
     let mut out = match name {
-        "paper-dynamic" => paper_suite(seed, false),
-        "paper-static" => paper_suite(seed, true),
+        "paper-dynamic" => paper_suite(seed, false, false),
+        "paper-static" => paper_suite(seed, true, false),
+        "crossing" => paper_suite(seed, false, true),
         "original" => original_suite(seed, data_dir)?,
         "floor-hazards" => hazard_suite(seed),
         other => bail!("unknown suite `{other}`; known suites: {}", SUITES.join(", ")),
@@ -55,9 +63,13 @@ pub fn build_suite(name: &str, seed: u64, episodes: Option<usize>, data_dir: &Pa
 /// Pedestrians of the robot's size (the paper's are robots of DPoom's footprint).
 pub const PAPER_PERSON_RADIUS_M: f64 = 0.19;
 
-fn paper_suite(seed: u64, with_static: bool) -> Vec<Episode> {
+fn paper_suite(seed: u64, with_static: bool, back_and_forth: bool) -> Vec<Episode> {
     let mut episodes = Vec::new();
-    let tag = if with_static { "static" } else { "dynamic" };
+    let tag = match (with_static, back_and_forth) {
+        (true, _) => "static",
+        (false, false) => "dynamic",
+        (false, true) => "crossing",
+    };
     for w in 0..10u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(
             seed.wrapping_mul(1_000_003)
@@ -118,7 +130,7 @@ fn paper_suite(seed: u64, with_static: bool) -> Vec<Episode> {
             }
         }
         let n_people = rng.random_range(1..=5);
-        let people = crossing_people(&mut rng, start, dist, n_people, &world);
+        let people = crossing_people(&mut rng, start, dist, n_people, &world, back_and_forth);
         for run in 0..3u64 {
             episodes.push(Episode {
                 name: format!("{tag}-w{w}-r{run}"),
@@ -136,8 +148,15 @@ fn paper_suite(seed: u64, with_static: bool) -> Vec<Episode> {
     episodes
 }
 
-/// People who walk back and forth across the route between start and goal.
-fn crossing_people(rng: &mut ChaCha8Rng, start: Pose2, dist: f64, n: usize, world: &World) -> Vec<PersonSpec> {
+/// People who walk across the route between start and goal, once or back and forth.
+fn crossing_people(
+    rng: &mut ChaCha8Rng,
+    start: Pose2,
+    dist: f64,
+    n: usize,
+    world: &World,
+    back_and_forth: bool,
+) -> Vec<PersonSpec> {
     let (s, c) = start.yaw_rad.sin_cos();
     let at = |along: f64, side: f64| Point2::new(start.x_m + c * along - s * side, start.y_m + s * along + c * side);
     let free = |p: Point2<f64>| {
@@ -171,7 +190,7 @@ fn crossing_people(rng: &mut ChaCha8Rng, start: Pose2, dist: f64, n: usize, worl
         }
         people.push(PersonSpec {
             start: s0,
-            goals: vec![b, a],
+            goals: if back_and_forth { vec![b, a] } else { vec![b] },
         });
     }
     people
@@ -193,7 +212,8 @@ fn original_suite(seed: u64, data_dir: &Path) -> anyhow::Result<Vec<Episode>> {
         .zip(targets.iter())
         .map(|(s, t)| PersonSpec {
             start: Point2::new(s[0], s[1]),
-            goals: vec![Point2::new(t[0], t[1]), Point2::new(s[0], s[1])],
+            // the original agents walk to their target and stop there
+            goals: vec![Point2::new(t[0], t[1])],
         })
         .collect();
     let start = Pose2::new(0.0, -8.0, 1.57);
