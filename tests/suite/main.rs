@@ -1,0 +1,13 @@
+//! The whole-command and cross-check tests, one module per front door, built as one test binary:
+//! each separate file under `tests/` would link its own copy of the crate, which costs CI minutes
+//! for nothing.
+
+mod config_fixtures;
+mod dynamixel_pty;
+mod mcap_python;
+mod morp_cli;
+mod orca_reference;
+mod plan_cli;
+mod run_cli;
+mod slam_cli;
+mod ui_layout;
