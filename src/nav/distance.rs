@@ -16,15 +16,14 @@
 //! distance of a cell is measured between cell centres: 0 on an obstacle cell, one resolution
 //! on its 4-neighbours. Cells with no obstacle anywhere on the map get `f64::INFINITY`.
 //!
-//! Implementation notes: the marcher keeps a binary heap with lazy deletion (stale entries are
-//! skipped when popped) instead of scikit-fmm's indexed heap with decrease-key; this is simpler
-//! and faster for 4-neighbour stencils. A second-order update that would exceed the smallest
-//! known neighbour plus one cell is clamped to that value, which keeps the field 1-Lipschitz on
-//! grid neighbours (scikit-fmm has no such clamp; it changes nothing where the upwind
-//! stencil is well-posed).
-
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+//! Implementation notes. The EDT's vertical pass runs as row sweeps (sequential memory) and
+//! is exact in integers; its row pass is exact in f64. The marcher works on a grid padded by
+//! two border cells (no bounds tests in the stencil), keeps one byte of flags per cell and an
+//! indexed binary heap with decrease-key, so each trial cell is in the heap once, like
+//! scikit-fmm's, with ties broken by cell index for determinism. A second-order update that
+//! would exceed the smallest known neighbour plus one cell is clamped to that value, which
+//! keeps the field 1-Lipschitz on grid neighbours (scikit-fmm has no such clamp; it changes
+//! nothing where the upwind stencil is well-posed).
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -62,285 +61,401 @@ pub enum FmmOrder {
     Second,
 }
 
+/// "No source in this column" in the vertical pass of the EDT.
+const NO_SOURCE: u32 = u32::MAX;
+
 /// Exact Euclidean distance, in cells, from every cell centre to the nearest `source` cell
 /// centre (row-major, `width` x `height`). Infinity everywhere when there is no source.
 pub fn edt_cells(sources: &[bool], width: usize, height: usize) -> Vec<f64> {
     assert_eq!(sources.len(), width * height, "sources must be width x height");
-    let inf = f64::INFINITY;
-    let mut sq = vec![inf; width * height];
-    // Pass 1, along columns: squared 1-D distance to the nearest source in the same column.
-    for x in 0..width {
-        let mut last: Option<usize> = None;
-        for y in 0..height {
-            if sources[y * width + x] {
-                last = Some(y);
-            }
-            if let Some(l) = last {
-                let d = (y - l) as f64;
-                sq[y * width + x] = d * d;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for y in (0..height).rev() {
-            if sources[y * width + x] {
-                next = Some(y);
-            }
-            if let Some(n) = next {
-                let d = (n - y) as f64;
-                let i = y * width + x;
-                if d * d < sq[i] {
-                    sq[i] = d * d;
-                }
-            }
-        }
-    }
-    // Pass 2, along rows: lower envelope of the parabolas (x - p)^2 + f(p).
-    let mut f = vec![0.0; width];
-    let mut v = vec![0usize; width];
-    let mut z = vec![0.0; width + 1];
-    for y in 0..height {
-        let row = &mut sq[y * width..(y + 1) * width];
-        f.copy_from_slice(row);
-        lower_envelope(&f, row, &mut v, &mut z);
-    }
-    for d in &mut sq {
-        *d = d.sqrt();
-    }
-    sq
+    let mut out = vec![0.0; width * height];
+    edt_into(sources, width, height, 1.0, &mut out);
+    out
 }
 
-/// One row of the Felzenszwalb–Huttenlocher transform: `out[q] = min_p (q − p)² + f[p]`.
-fn lower_envelope(f: &[f64], out: &mut [f64], v: &mut [usize], z: &mut [f64]) {
-    let n = f.len();
-    let Some(first) = f.iter().position(|x| x.is_finite()) else {
-        out.fill(f64::INFINITY);
+/// `out[i] = scale · EDT(i)` (see [`edt_cells`]).
+///
+/// Pass 1, the vertical 1-D distance to the nearest source of the same column, runs as two
+/// sweeps over whole rows (down, then up), so every access is sequential and vectorisable
+/// instead of striding down columns. It is exact in integers. Pass 2 is the lower envelope of
+/// parabolas along each row with scratch allocated once; all its values are integers below
+/// 2^53, so f64 keeps it exact (f32 would not be for rows longer than ~2900 cells).
+fn edt_into(sources: &[bool], width: usize, height: usize, scale: f64, out: &mut [f64]) {
+    let n = width * height;
+    debug_assert!(sources.len() == n && out.len() == n);
+    if n == 0 {
         return;
-    };
-    let mut k = 0usize;
-    v[0] = first;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
-    for q in first + 1..n {
-        if !f[q].is_finite() {
-            continue;
+    }
+    let mut vertical = vec![NO_SOURCE; n];
+    for (v, s) in vertical[..width].iter_mut().zip(&sources[..width]) {
+        if *s {
+            *v = 0;
         }
-        let qf = q as f64;
-        let mut s;
-        loop {
-            let p = v[k];
-            let pf = p as f64;
-            s = ((f[q] + qf * qf) - (f[p] + pf * pf)) / (2.0 * (qf - pf));
-            // z[0] is -inf, so this stops at k = 0 at the latest.
-            if s <= z[k] && k > 0 {
-                k -= 1;
-            } else {
+    }
+    for y in 1..height {
+        let (done, rest) = vertical.split_at_mut(y * width);
+        let above = &done[(y - 1) * width..];
+        let src = &sources[y * width..(y + 1) * width];
+        for ((v, a), s) in rest[..width].iter_mut().zip(above).zip(src) {
+            // NO_SOURCE saturates, so "no source above" stays that.
+            *v = if *s { 0 } else { a.saturating_add(1) };
+        }
+    }
+    for y in (0..height - 1).rev() {
+        let (head, below) = vertical.split_at_mut((y + 1) * width);
+        for (v, b) in head[y * width..].iter_mut().zip(&below[..width]) {
+            *v = (*v).min(b.saturating_add(1));
+        }
+    }
+    let mut env = Envelope::new(width);
+    for (col_d, out_row) in vertical.chunks_exact(width).zip(out.chunks_exact_mut(width)) {
+        env.squared_row(col_d, out_row);
+        for o in out_row.iter_mut() {
+            *o = o.sqrt() * scale;
+        }
+    }
+}
+
+/// Scratch of one row of the Felzenszwalb–Huttenlocher transform, sized once.
+struct Envelope {
+    /// Vertices (columns) of the parabolas on the lower envelope.
+    v: Vec<u32>,
+    /// f(v[k]): the squared vertical distance at that column.
+    f: Vec<f64>,
+    /// f(v[k]) + v[k]², the part of the intersection formula that depends on the vertex only.
+    fv: Vec<f64>,
+    /// Parabola k is lowest on [z[k], z[k + 1]].
+    z: Vec<f64>,
+}
+
+impl Envelope {
+    fn new(width: usize) -> Self {
+        Self {
+            v: vec![0; width],
+            f: vec![0.0; width],
+            fv: vec![0.0; width],
+            z: vec![0.0; width + 1],
+        }
+    }
+
+    /// `out[q] = min_p (q − p)² + vertical[p]²`, infinity when the row has no finite entry.
+    fn squared_row(&mut self, vertical: &[u32], out: &mut [f64]) {
+        let mut k = 0usize;
+        let mut any = false;
+        for (q, d) in vertical.iter().enumerate() {
+            if *d == NO_SOURCE {
+                continue;
+            }
+            let qf = q as f64;
+            let fq = *d as f64 * *d as f64;
+            let fvq = fq + qf * qf;
+            if !any {
+                any = true;
+                self.v[0] = q as u32;
+                self.f[0] = fq;
+                self.fv[0] = fvq;
+                self.z[0] = f64::NEG_INFINITY;
+                self.z[1] = f64::INFINITY;
+                continue;
+            }
+            loop {
+                let s = (fvq - self.fv[k]) / (2.0 * (qf - self.v[k] as f64));
+                // z[0] is −∞, so this stops at k = 0 at the latest.
+                if k > 0 && s <= self.z[k] {
+                    k -= 1;
+                    continue;
+                }
+                k += 1;
+                self.v[k] = q as u32;
+                self.f[k] = fq;
+                self.fv[k] = fvq;
+                self.z[k] = s;
+                self.z[k + 1] = f64::INFINITY;
                 break;
             }
         }
-        k += 1;
-        v[k] = q;
-        z[k] = s;
-        z[k + 1] = f64::INFINITY;
-    }
-    k = 0;
-    for (q, o) in out.iter_mut().enumerate() {
-        let qf = q as f64;
-        while z[k + 1] < qf {
-            k += 1;
+        if !any {
+            out.fill(f64::INFINITY);
+            return;
         }
-        let d = qf - v[k] as f64;
-        *o = d * d + f[v[k]];
+        let mut k = 0usize;
+        for (q, o) in out.iter_mut().enumerate() {
+            let qf = q as f64;
+            while self.z[k + 1] < qf {
+                k += 1;
+            }
+            let d = qf - self.v[k] as f64;
+            *o = d * d + self.f[k];
+        }
     }
 }
 
-const FAR: u8 = 0;
-const TRIAL: u8 = 1;
-const KNOWN: u8 = 2;
+/// Marcher cell flags, one byte per padded cell.
+const KNOWN: u8 = 1;
+/// In the heap with a trial value.
+const TRIAL: u8 = 2;
+/// On the negative side of the contour (signed distances only).
+const NEG: u8 = 4;
+/// Padding around the grid: never known, never updated.
+const BORDER: u8 = 8;
+/// Padding cells on each side: the second-order stencil reaches two cells out.
+const PAD: usize = 2;
 
-#[derive(Clone, Copy, PartialEq)]
-struct Item {
+#[derive(Clone, Copy)]
+struct Entry {
     t: f64,
     idx: u32,
 }
-impl Eq for Item {}
-impl Ord for Item {
-    fn cmp(&self, other: &Self) -> Ordering {
-        // Min-heap on t, then on index for determinism.
-        other.t.total_cmp(&self.t).then_with(|| other.idx.cmp(&self.idx))
-    }
-}
-impl PartialOrd for Item {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
+
+impl Entry {
+    /// Smaller value first, then smaller index, so the march is deterministic.
+    #[inline(always)]
+    fn before(&self, o: &Entry) -> bool {
+        self.t < o.t || (self.t == o.t && self.idx < o.idx)
     }
 }
 
+/// A binary min-heap of trial cells with decrease-key: each cell is in it at most once and
+/// `pos` says where.
+struct TrialHeap {
+    items: Vec<Entry>,
+    pos: Vec<u32>,
+}
+
+impl TrialHeap {
+    fn new(cells: usize) -> Self {
+        Self {
+            items: Vec::with_capacity(1024),
+            pos: vec![0; cells],
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, e: Entry) {
+        self.items.push(e);
+        self.sift_up(self.items.len() - 1);
+    }
+
+    /// Lowers the value of a cell that is in the heap.
+    #[inline]
+    fn decrease(&mut self, idx: u32, t: f64) {
+        let k = self.pos[idx as usize] as usize;
+        self.items[k].t = t;
+        self.sift_up(k);
+    }
+
+    #[inline]
+    fn pop(&mut self) -> Option<Entry> {
+        let last = self.items.pop()?;
+        if self.items.is_empty() {
+            return Some(last);
+        }
+        let top = std::mem::replace(&mut self.items[0], last);
+        self.sift_down(0);
+        Some(top)
+    }
+
+    #[inline]
+    fn sift_up(&mut self, mut k: usize) {
+        let e = self.items[k];
+        while k > 0 {
+            let p = (k - 1) / 2;
+            let pe = self.items[p];
+            if !e.before(&pe) {
+                break;
+            }
+            self.items[k] = pe;
+            self.pos[pe.idx as usize] = k as u32;
+            k = p;
+        }
+        self.items[k] = e;
+        self.pos[e.idx as usize] = k as u32;
+    }
+
+    #[inline]
+    fn sift_down(&mut self, mut k: usize) {
+        let n = self.items.len();
+        let e = self.items[k];
+        loop {
+            let l = 2 * k + 1;
+            if l >= n {
+                break;
+            }
+            let r = l + 1;
+            let c = if r < n && self.items[r].before(&self.items[l]) {
+                r
+            } else {
+                l
+            };
+            let ce = self.items[c];
+            if !ce.before(&e) {
+                break;
+            }
+            self.items[k] = ce;
+            self.pos[ce.idx as usize] = k as u32;
+            k = c;
+        }
+        self.items[k] = e;
+        self.pos[e.idx as usize] = k as u32;
+    }
+}
+
+/// The fast marcher on a grid padded by [`PAD`] cells of [`BORDER`], so neighbour offsets
+/// (±1, ±stride, twice those) need no bounds tests.
 struct Marcher {
     width: usize,
     height: usize,
+    stride: usize,
     t: Vec<f64>,
-    state: Vec<u8>,
-    heap: BinaryHeap<Item>,
-    /// For signed distances: which cells lie on the negative side of the contour.
-    negative: Option<Vec<bool>>,
+    flags: Vec<u8>,
+    heap: TrialHeap,
 }
 
 impl Marcher {
     fn new(width: usize, height: usize) -> Self {
-        let n = width * height;
+        let stride = width + 2 * PAD;
+        let n = stride * (height + 2 * PAD);
+        let mut flags = vec![BORDER; n];
+        for y in 0..height {
+            let i = (y + PAD) * stride + PAD;
+            flags[i..i + width].fill(0);
+        }
         Self {
             width,
             height,
+            stride,
             t: vec![f64::INFINITY; n],
-            state: vec![FAR; n],
-            heap: BinaryHeap::with_capacity(n / 4 + 16),
-            negative: None,
+            flags,
+            heap: TrialHeap::new(n),
         }
+    }
+
+    #[inline]
+    fn index(&self, x: usize, y: usize) -> usize {
+        (y + PAD) * self.stride + x + PAD
     }
 
     fn freeze(&mut self, i: usize, t: f64) {
         self.t[i] = t;
-        self.state[i] = KNOWN;
+        self.flags[i] |= KNOWN;
     }
 
-    /// Known value at an offset along one axis, if inside the grid and known, signed
-    /// relative to `(x, y)`'s side of the contour: a cell across it counts as negative, so the
-    /// second-order stencil extrapolates through the interface as scikit-fmm does.
-    #[inline]
-    fn known(&self, x: usize, y: usize, dx: isize, dy: isize) -> Option<f64> {
-        let nx = x as isize + dx;
-        let ny = y as isize + dy;
-        if nx < 0 || ny < 0 || nx as usize >= self.width || ny as usize >= self.height {
-            return None;
-        }
-        let j = ny as usize * self.width + nx as usize;
-        if self.state[j] != KNOWN {
-            return None;
-        }
-        match &self.negative {
-            Some(neg) if neg[j] != neg[y * self.width + x] => Some(-self.t[j]),
-            _ => Some(self.t[j]),
+    /// The known value of cell `j` as seen from a cell with flags `fi`, infinity when `j` is
+    /// not known. A cell across the contour counts as negative, so the second-order stencil
+    /// extrapolates through the interface as scikit-fmm does.
+    #[inline(always)]
+    fn seen(&self, j: usize, fi: u8) -> f64 {
+        let fj = self.flags[j];
+        if fj & KNOWN == 0 {
+            f64::INFINITY
+        } else if (fj ^ fi) & NEG != 0 {
+            -self.t[j]
+        } else {
+            self.t[j]
         }
     }
 
-    /// The upwind quadratic coefficients of one axis, with its nearest known value.
-    #[inline]
-    fn axis(&self, x: usize, y: usize, dx: isize, dy: isize, order: FmmOrder) -> Option<(f64, [f64; 3])> {
-        let pick = |s: isize| -> Option<(f64, Option<f64>)> {
-            let t1 = self.known(x, y, dx * s, dy * s)?;
-            let t2 = if order == FmmOrder::Second {
-                self.known(x, y, 2 * dx * s, 2 * dy * s).filter(|t2| t2.abs() <= t1)
-            } else {
-                None
-            };
-            Some((t1, t2))
+    /// The upwind quadratic coefficients of one axis (`step` 1 or the stride), with its
+    /// nearest known value; `None` when neither side is known.
+    #[inline(always)]
+    fn axis<const SECOND: bool>(&self, i: usize, step: usize, fi: u8) -> Option<(f64, [f64; 3])> {
+        let lo = self.seen(i - step, fi);
+        let hi = self.seen(i + step, fi);
+        // The smaller side; the lower one on a tie.
+        let (t1, far) = if hi < lo {
+            (hi, i + 2 * step)
+        } else {
+            (lo, i - 2 * step)
         };
-        let best = match (pick(-1), pick(1)) {
-            (Some(a), Some(b)) => {
-                if b.0 < a.0 {
-                    b
-                } else {
-                    a
-                }
-            }
-            (a, b) => a.or(b)?,
-        };
-        let (t1, t2) = best;
-        Some(match t2 {
-            // ((3T − 4T1 + T2) / 2)² = 9/4 T² − 3/2 (4T1 − T2) T + (4T1 − T2)²/4
-            Some(t2) => {
+        if t1 == f64::INFINITY {
+            return None;
+        }
+        if SECOND {
+            let t2 = self.seen(far, fi);
+            if t2 != f64::INFINITY && t2.abs() <= t1 {
+                // ((3T − 4T1 + T2) / 2)² = 9/4 T² − 3/2 (4T1 − T2) T + (4T1 − T2)²/4
                 let m = 4.0 * t1 - t2;
-                (t1, [2.25, -1.5 * m, m * m / 4.0])
+                return Some((t1, [2.25, -1.5 * m, m * m / 4.0]));
             }
-            // (T − T1)²
-            None => (t1, [1.0, -2.0 * t1, t1 * t1]),
-        })
+        }
+        // (T − T1)²
+        Some((t1, [1.0, -2.0 * t1, t1 * t1]))
     }
 
-    fn solve(&self, i: usize, order: FmmOrder) -> f64 {
-        let (x, y) = (i % self.width, i / self.width);
-        let ax = self.axis(x, y, 1, 0, order);
-        let ay = self.axis(x, y, 0, 1, order);
-        let tmin = match (ax, ay) {
-            (Some(a), Some(b)) => a.0.min(b.0),
-            (Some(a), None) | (None, Some(a)) => a.0,
-            (None, None) => return f64::INFINITY,
-        };
-        let quad = |terms: &[[f64; 3]]| -> Option<f64> {
-            let (mut a, mut b, mut c) = (0.0, 0.0, -1.0);
-            for t in terms {
-                a += t[0];
-                b += t[1];
-                c += t[2];
-            }
-            let disc = b * b - 4.0 * a * c;
+    #[inline(always)]
+    fn solve<const SECOND: bool>(&self, i: usize) -> f64 {
+        let fi = self.flags[i];
+        let ax = self.axis::<SECOND>(i, 1, fi);
+        let ay = self.axis::<SECOND>(i, self.stride, fi);
+        let quad = |a: f64, b: f64, c: f64| -> Option<f64> {
+            let disc = b * b - 4.0 * a * (c - 1.0);
             (disc >= 0.0).then(|| (-b + disc.sqrt()) / (2.0 * a))
         };
-        let one = |a: (f64, [f64; 3])| quad(&[a.1]).unwrap_or(a.0 + 1.0);
-        let sol = match (ax, ay) {
+        let one = |(t1, q): (f64, [f64; 3])| quad(q[0], q[1], q[2]).unwrap_or(t1 + 1.0).min(t1 + 1.0);
+        match (ax, ay) {
             (Some(a), Some(b)) => {
+                let tmin = a.0.min(b.0);
                 // Both axes are upwind only if the solution exceeds both known values.
-                match quad(&[a.1, b.1]) {
+                let sol = match quad(a.1[0] + b.1[0], a.1[1] + b.1[1], a.1[2] + b.1[2]) {
                     Some(t) if t >= a.0.max(b.0) => t,
-                    _ => {
-                        let (lo, _) = if a.0 <= b.0 { (a, b) } else { (b, a) };
-                        one(lo)
-                    }
-                }
+                    _ => one(if a.0 <= b.0 { a } else { b }),
+                };
+                sol.min(tmin + 1.0)
             }
             (Some(a), None) | (None, Some(a)) => one(a),
             (None, None) => f64::INFINITY,
-        };
-        sol.min(tmin + 1.0)
-    }
-
-    fn seed_neighbours(&mut self, order: FmmOrder) {
-        for i in 0..self.t.len() {
-            if self.state[i] == KNOWN {
-                self.update_neighbours(i, order);
-            }
         }
     }
 
-    #[inline]
-    fn update_neighbours(&mut self, i: usize, order: FmmOrder) {
-        let (x, y) = (i % self.width, i / self.width);
-        let w = self.width;
-        let visit = |me: &mut Self, j: usize| {
-            if me.state[j] == KNOWN {
-                return;
+    #[inline(always)]
+    fn update_neighbours<const SECOND: bool>(&mut self, i: usize) {
+        for j in [i - 1, i + 1, i - self.stride, i + self.stride] {
+            let f = self.flags[j];
+            if f & (KNOWN | BORDER) != 0 {
+                continue;
             }
-            let t = me.solve(j, order);
-            if t < me.t[j] {
-                me.t[j] = t;
-                me.state[j] = TRIAL;
-                me.heap.push(Item { t, idx: j as u32 });
+            let t = self.solve::<SECOND>(j);
+            if t < self.t[j] {
+                self.t[j] = t;
+                if f & TRIAL != 0 {
+                    self.heap.decrease(j as u32, t);
+                } else {
+                    self.flags[j] = f | TRIAL;
+                    self.heap.push(Entry { t, idx: j as u32 });
+                }
             }
-        };
-        if x > 0 {
-            visit(self, i - 1);
-        }
-        if x + 1 < w {
-            visit(self, i + 1);
-        }
-        if y > 0 {
-            visit(self, i - w);
-        }
-        if y + 1 < self.height {
-            visit(self, i + w);
         }
     }
 
     fn run(&mut self, order: FmmOrder) {
-        self.seed_neighbours(order);
-        while let Some(Item { t, idx }) = self.heap.pop() {
-            let i = idx as usize;
-            if self.state[i] == KNOWN || t > self.t[i] {
-                continue; // stale entry
-            }
-            self.state[i] = KNOWN;
-            self.update_neighbours(i, order);
+        match order {
+            FmmOrder::First => self.run_order::<false>(),
+            FmmOrder::Second => self.run_order::<true>(),
         }
+    }
+
+    fn run_order<const SECOND: bool>(&mut self) {
+        for i in 0..self.t.len() {
+            if self.flags[i] & KNOWN != 0 {
+                self.update_neighbours::<SECOND>(i);
+            }
+        }
+        while let Some(Entry { idx, .. }) = self.heap.pop() {
+            let i = idx as usize;
+            self.flags[i] = (self.flags[i] & !TRIAL) | KNOWN;
+            self.update_neighbours::<SECOND>(i);
+        }
+    }
+
+    /// The marched values without the padding, row-major; negated on the negative side.
+    fn into_cells(self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.width * self.height);
+        for y in 0..self.height {
+            let i = self.index(0, y);
+            let (t, f) = (&self.t[i..i + self.width], &self.flags[i..i + self.width]);
+            out.extend(t.iter().zip(f).map(|(t, f)| if f & NEG != 0 { -*t } else { *t }));
+        }
+        out
     }
 }
 
@@ -349,13 +464,16 @@ impl Marcher {
 pub fn fmm_from_sources(sources: &[bool], width: usize, height: usize, order: FmmOrder) -> Vec<f64> {
     assert_eq!(sources.len(), width * height, "sources must be width x height");
     let mut m = Marcher::new(width, height);
-    for (i, s) in sources.iter().enumerate() {
-        if *s {
-            m.freeze(i, 0.0);
+    for y in 0..height {
+        for x in 0..width {
+            if sources[y * width + x] {
+                let i = m.index(x, y);
+                m.freeze(i, 0.0);
+            }
         }
     }
     m.run(order);
-    m.t
+    m.into_cells()
 }
 
 /// Signed distance to the zero contour of `phi` (cells as unit spacing), negative where `phi`
@@ -381,34 +499,53 @@ pub fn signed_distance_fmm(
     let mut m = Marcher::new(width, height);
     let mut any = false;
     for y in 0..height {
+        let row = y * width;
         for x in 0..width {
-            let i = y * width + x;
+            let i = row + x;
             let p = phi[i];
+            let pi = m.index(x, y);
+            if p < 0.0 {
+                m.flags[pi] |= NEG;
+            }
             if p == 0.0 {
-                m.freeze(i, 0.0);
+                m.freeze(pi, 0.0);
                 any = true;
                 continue;
             }
-            let mut inv_sq = 0.0;
-            for (dx, dy) in [(1isize, 0isize), (0, 1)] {
-                let mut best = f64::INFINITY;
-                for s in [-1isize, 1] {
-                    let nx = x as isize + dx * s;
-                    let ny = y as isize + dy * s;
-                    if nx < 0 || ny < 0 || nx as usize >= width || ny as usize >= height {
-                        continue;
-                    }
-                    let q = phi[ny as usize * width + nx as usize];
-                    if (p > 0.0) != (q > 0.0) || q == 0.0 {
-                        best = best.min(p / (p - q));
-                    }
+            let pos = p > 0.0;
+            // Fraction of the way to the contour towards a neighbour across it.
+            let cut = |q: f64| {
+                if (q > 0.0) != pos || q == 0.0 {
+                    p / (p - q)
+                } else {
+                    f64::INFINITY
                 }
-                if best.is_finite() {
-                    inv_sq += 1.0 / (best * best);
+            };
+            let mut bx = f64::INFINITY;
+            if x > 0 {
+                bx = bx.min(cut(phi[i - 1]));
+            }
+            if x + 1 < width {
+                bx = bx.min(cut(phi[i + 1]));
+            }
+            let mut by = f64::INFINITY;
+            if y > 0 {
+                by = by.min(cut(phi[i - width]));
+            }
+            if y + 1 < height {
+                by = by.min(cut(phi[i + width]));
+            }
+            if bx == f64::INFINITY && by == f64::INFINITY {
+                continue;
+            }
+            let mut inv_sq = 0.0;
+            for b in [bx, by] {
+                if b.is_finite() {
+                    inv_sq += 1.0 / (b * b);
                 }
             }
             if inv_sq > 0.0 {
-                m.freeze(i, 1.0 / inv_sq.sqrt());
+                m.freeze(pi, 1.0 / inv_sq.sqrt());
                 any = true;
             }
         }
@@ -416,15 +553,8 @@ pub fn signed_distance_fmm(
     if !any {
         return Err(DistanceError::NoContour);
     }
-    m.negative = Some(phi.iter().map(|p| *p < 0.0).collect());
     m.run(order);
-    let mut t = m.t;
-    for (v, p) in t.iter_mut().zip(phi) {
-        if *p < 0.0 {
-            *v = -*v;
-        }
-    }
-    Ok(t)
+    Ok(m.into_cells())
 }
 
 /// Distance from every cell to the nearest obstacle, in meters, with the map's geometry.
@@ -440,18 +570,25 @@ impl DistanceField {
     pub fn from_grid(grid: &OccupancyGrid, method: DistanceMethod, is_obstacle: impl Fn(CellState) -> bool) -> Self {
         let sources: Vec<bool> = grid.cells().iter().map(|s| is_obstacle(*s)).collect();
         let (w, h) = (grid.width(), grid.height());
-        let mut d = match method {
-            DistanceMethod::Edt => edt_cells(&sources, w, h),
+        let r = grid.resolution_m();
+        let mut dist_m = match method {
+            DistanceMethod::Edt => {
+                let mut d = vec![0.0; w * h];
+                edt_into(&sources, w, h, r, &mut d);
+                return Self {
+                    limits: *grid.limits(),
+                    dist_m: d,
+                };
+            }
             DistanceMethod::Fmm1 => fmm_from_sources(&sources, w, h, FmmOrder::First),
             DistanceMethod::Fmm2 => fmm_from_sources(&sources, w, h, FmmOrder::Second),
         };
-        let r = grid.resolution_m();
-        for v in &mut d {
+        for v in &mut dist_m {
             *v *= r;
         }
         Self {
             limits: *grid.limits(),
-            dist_m: d,
+            dist_m,
         }
     }
 
@@ -565,6 +702,54 @@ mod tests {
             assert!(err < tol, "{order:?} max error {err}");
             assert!(d.iter().zip(&s).all(|(d, s)| !*s || *d == 0.0));
         }
+    }
+
+    #[test]
+    fn edt_long_rows_match_brute_force() {
+        // Rows far longer than the proptest grids, with sources near both ends and none in the
+        // middle rows' columns, so envelopes span hundreds of cells.
+        let (w, h) = (700, 5);
+        let mut s = vec![false; w * h];
+        s[3] = true;
+        s[4 * w + 650] = true;
+        s[2 * w + 351] = true;
+        let d = edt_cells(&s, w, h);
+        let b = brute_force(&s, w, h);
+        for (i, (a, b)) in d.iter().zip(&b).enumerate() {
+            assert!((a - b).abs() < 1e-9, "cell {i}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn trial_heap_pops_in_order_after_decreases() {
+        let mut heap = TrialHeap::new(400);
+        let mut t = vec![f64::INFINITY; 400];
+        let mut rng = 99u64;
+        let mut next = || {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (rng >> 33) as usize
+        };
+        for _ in 0..2000 {
+            let i = next() % 400;
+            let v = (next() % 1000) as f64 / 7.0;
+            if v < t[i] {
+                if t[i].is_finite() {
+                    heap.decrease(i as u32, v);
+                } else {
+                    heap.push(Entry { t: v, idx: i as u32 });
+                }
+                t[i] = v;
+            }
+        }
+        let mut want: Vec<(f64, u32)> = t
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(i, v)| (*v, i as u32))
+            .collect();
+        want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let got: Vec<(f64, u32)> = std::iter::from_fn(|| heap.pop()).map(|e| (e.t, e.idx)).collect();
+        assert_eq!(got, want);
     }
 
     #[test]
