@@ -15,15 +15,18 @@
 //! - Heuristic: octile distance (admissible and consistent because every `c ≥ 1`). The
 //!   original used the squared Euclidean distance, which overestimates and so is not admissible
 //!   (ORIGINAL_CODE.md §5).
-//! - Binary heap with lazy deletion; ties on f are broken by smaller h (deeper nodes first),
-//!   then by smaller cell index, so results are deterministic.
+//! - Open list: a 4-ary heap with lazy deletion; ties on f are broken by smaller h (deeper
+//!   nodes first), then by smaller cell index, so results are deterministic.
+//! - Speed: per-cell search memory is one 16-byte record (g, parent, a generation stamp that
+//!   says reached/expanded), so a query touches one cache line per neighbour and clears
+//!   nothing. The allowed moves of every cell (bounds, passability, no corner cutting) can be
+//!   precomputed once per map as an 8-bit mask ([`precompute_moves`]); an expansion then
+//!   only walks the set bits.
 //! - Inflation: a cell whose clearance is below `min_clearance` is passable only when leaving
 //!   such a zone: from a cell that is itself below it, to a neighbour with at least the same
 //!   clearance. A start pressed against a wall can therefore back out, and a path never enters
 //!   the inflated zone from outside.
 
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
 
 use thiserror::Error;
@@ -39,6 +42,9 @@ pub struct SearchGrid<'a> {
     pub clearance: &'a [f32],
     /// Cells with less clearance are only passable when escaping (see the module doc).
     pub min_clearance: f32,
+    /// The allowed moves out of each cell, from [`precompute_moves`] on this same grid, or
+    /// `None` to work them out during the search. Purely a speed-up: results are identical.
+    pub moves: Option<&'a [u8]>,
 }
 
 /// A found path.
@@ -60,17 +66,21 @@ pub enum SearchError {
     Cancelled { expansions: usize },
     #[error("start or goal index {index} is outside the {width} x {height} grid")]
     OutOfBounds { index: usize, width: usize, height: usize },
-    #[error("grid slices have lengths {cost} (cost) and {clearance} (clearance), expected {expected}")]
+    #[error(
+        "grid slices have lengths {cost} (cost), {clearance} (clearance) and {moves} (moves), expected {expected}"
+    )]
     SizeMismatch {
         cost: usize,
         clearance: usize,
+        moves: usize,
         expected: usize,
     },
 }
 
 const SQRT2: f64 = std::f64::consts::SQRT_2;
 
-/// Neighbour offsets: 4 straight, then 4 diagonal. Fixed order for determinism.
+/// Neighbour offsets: 4 straight, then 4 diagonal. Fixed order for determinism; bit `k` of a
+/// move mask stands for `MOVES[k]`.
 const MOVES: [(isize, isize, f64); 8] = [
     (1, 0, 1.0),
     (-1, 0, 1.0),
@@ -82,38 +92,99 @@ const MOVES: [(isize, isize, f64); 8] = [
     (-1, -1, SQRT2),
 ];
 
+/// One open-list entry: 16 bytes. `h` only breaks ties, so f32 is enough for it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Open {
     f: f64,
-    h: f64,
+    h: f32,
     idx: u32,
 }
-impl Eq for Open {}
-impl Ord for Open {
-    fn cmp(&self, o: &Self) -> Ordering {
-        // BinaryHeap is a max-heap: reverse everything for smallest f, then h, then index.
-        o.f.total_cmp(&self.f)
-            .then_with(|| o.h.total_cmp(&self.h))
-            .then_with(|| o.idx.cmp(&self.idx))
+
+impl Open {
+    /// Smallest f first, then smallest h (deeper nodes), then smallest index.
+    #[inline(always)]
+    fn before(&self, o: &Open) -> bool {
+        if self.f != o.f {
+            return self.f < o.f;
+        }
+        if self.h != o.h {
+            return self.h < o.h;
+        }
+        self.idx < o.idx
     }
 }
-impl PartialOrd for Open {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
+
+/// A 4-ary min-heap with lazy deletion: shallower than a binary heap, so a pop touches fewer
+/// cache lines; stale entries are skipped when popped.
+#[derive(Debug, Default)]
+struct OpenList {
+    items: Vec<Open>,
+}
+
+impl OpenList {
+    #[inline]
+    fn push(&mut self, e: Open) {
+        let mut k = self.items.len();
+        self.items.push(e);
+        while k > 0 {
+            let p = (k - 1) / 4;
+            let pe = self.items[p];
+            if !e.before(&pe) {
+                break;
+            }
+            self.items[k] = pe;
+            k = p;
+        }
+        self.items[k] = e;
     }
+
+    #[inline]
+    fn pop(&mut self) -> Option<Open> {
+        let last = self.items.pop()?;
+        let n = self.items.len();
+        if n == 0 {
+            return Some(last);
+        }
+        let top = self.items[0];
+        let mut k = 0;
+        loop {
+            let first = 4 * k + 1;
+            if first >= n {
+                break;
+            }
+            let mut c = first;
+            for j in first + 1..(first + 4).min(n) {
+                if self.items[j].before(&self.items[c]) {
+                    c = j;
+                }
+            }
+            if !self.items[c].before(&last) {
+                break;
+            }
+            self.items[k] = self.items[c];
+            k = c;
+        }
+        self.items[k] = last;
+        Some(top)
+    }
+}
+
+/// Per-cell search memory, one cache line fetch per neighbour.
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    g: f64,
+    parent: u32,
+    /// `2·generation` ⇔ reached in the current query, `2·generation + 1` ⇔ expanded in it;
+    /// anything else is stale.
+    stamp: u32,
 }
 
 /// Reusable search memory for one grid size.
 #[derive(Debug, Default)]
 pub struct Workspace {
-    g: Vec<f64>,
-    parent: Vec<u32>,
-    /// `seen[i] == generation` ⇔ `g[i]`/`parent[i]` belong to the current query.
-    seen: Vec<u32>,
-    /// `closed[i] == generation` ⇔ cell `i` has been expanded in the current query.
-    closed: Vec<u32>,
+    nodes: Vec<Node>,
     generation: u32,
-    heap: BinaryHeap<Open>,
+    open: OpenList,
 }
 
 impl Workspace {
@@ -121,25 +192,29 @@ impl Workspace {
         Self::default()
     }
 
+    /// Starts a query on `n` cells; nothing is cleared unless the size changed or the
+    /// generation counter is about to wrap.
     fn begin(&mut self, n: usize) {
-        if self.g.len() != n || self.generation == u32::MAX {
-            self.g = vec![f64::INFINITY; n];
-            self.parent = vec![u32::MAX; n];
-            self.seen = vec![0; n];
-            self.closed = vec![0; n];
+        if self.nodes.len() != n || self.generation >= u32::MAX / 2 - 1 {
+            self.nodes = vec![
+                Node {
+                    g: f64::INFINITY,
+                    parent: u32::MAX,
+                    stamp: 0,
+                };
+                n
+            ];
             self.generation = 0;
         }
         self.generation += 1;
-        self.heap.clear();
+        self.open.items.clear();
     }
 }
 
-#[inline]
-fn octile(w: usize, a: usize, b: usize) -> f64 {
-    let dx = (a % w).abs_diff(b % w) as f64;
-    let dy = (a / w).abs_diff(b / w) as f64;
+#[inline(always)]
+fn octile(dx: usize, dy: usize) -> f64 {
     let (lo, hi) = if dx < dy { (dx, dy) } else { (dy, dx) };
-    hi + (SQRT2 - 1.0) * lo
+    hi as f64 + (SQRT2 - 1.0) * lo as f64
 }
 
 #[inline]
@@ -149,6 +224,30 @@ fn passable(grid: &SearchGrid, from: usize, to: usize) -> bool {
     }
     let c = grid.clearance[to];
     c >= grid.min_clearance || (grid.clearance[from] < grid.min_clearance && c >= grid.clearance[from])
+}
+
+/// The moves allowed out of cell `i` (bit `k` for `MOVES[k]`): in bounds, passable, and for
+/// diagonals both orthogonal cells passable (no corner cutting).
+fn moves_from(grid: &SearchGrid, i: usize) -> u8 {
+    let (w, h) = (grid.width as isize, grid.height as isize);
+    let (x, y) = ((i % grid.width) as isize, (i / grid.width) as isize);
+    let ok = |dx: isize, dy: isize| {
+        let (nx, ny) = (x + dx, y + dy);
+        nx >= 0 && ny >= 0 && nx < w && ny < h && passable(grid, i, (ny * w + nx) as usize)
+    };
+    let mut mask = 0u8;
+    for (k, (dx, dy, _)) in MOVES.iter().enumerate() {
+        if ok(*dx, *dy) && (*dx == 0 || *dy == 0 || (ok(*dx, 0) && ok(0, *dy))) {
+            mask |= 1 << k;
+        }
+    }
+    mask
+}
+
+/// The move masks of every cell of `grid` (its `moves` field is ignored), for
+/// [`SearchGrid::moves`]: compute once per grid, reuse for every query.
+pub fn precompute_moves(grid: &SearchGrid) -> Vec<u8> {
+    (0..grid.width * grid.height).map(|i| moves_from(grid, i)).collect()
 }
 
 /// Finds the cheapest path from `start` to `goal` (cell indices). `cancel`, when given, is
@@ -162,10 +261,12 @@ pub fn search(
 ) -> Result<SearchResult, SearchError> {
     let (w, h) = (grid.width, grid.height);
     let n = w * h;
-    if grid.cost.len() != n || grid.clearance.len() != n {
+    let moves_len = grid.moves.map_or(n, <[u8]>::len);
+    if grid.cost.len() != n || grid.clearance.len() != n || moves_len != n {
         return Err(SearchError::SizeMismatch {
             cost: grid.cost.len(),
             clearance: grid.clearance.len(),
+            moves: moves_len,
             expected: n,
         });
     }
@@ -179,70 +280,78 @@ pub fn search(
         }
     }
     ws.begin(n);
-    let gen = ws.generation;
-    ws.g[start] = 0.0;
-    ws.parent[start] = start as u32;
-    ws.seen[start] = gen;
-    let h0 = octile(w, start, goal);
-    ws.heap.push(Open {
+    let reached = 2 * ws.generation;
+    let expanded = reached + 1;
+    ws.nodes[start] = Node {
+        g: 0.0,
+        parent: start as u32,
+        stamp: reached,
+    };
+    let (gx, gy) = (goal % w, goal / w);
+    let h0 = octile((start % w).abs_diff(gx), (start / w).abs_diff(gy));
+    ws.open.push(Open {
         f: h0,
-        h: h0,
+        h: h0 as f32,
         idx: start as u32,
     });
+    let wi = w as isize;
+    let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
     let mut expansions = 0usize;
 
-    while let Some(Open { f: _, h: _, idx }) = ws.heap.pop() {
+    while let Some(Open { idx, .. }) = ws.open.pop() {
         let cur = idx as usize;
-        if ws.closed[cur] == gen {
+        if ws.nodes[cur].stamp == expanded {
             continue; // stale duplicate
         }
-        ws.closed[cur] = gen;
+        ws.nodes[cur].stamp = expanded;
         expansions += 1;
         if cur == goal {
             let mut path = vec![goal];
             let mut c = goal;
             while c != start {
-                c = ws.parent[c] as usize;
+                c = ws.nodes[c].parent as usize;
                 path.push(c);
             }
             path.reverse();
             return Ok(SearchResult {
                 path,
-                cost: ws.g[goal],
+                cost: ws.nodes[goal].g,
                 expansions,
             });
         }
         if expansions % 1024 == 0 && cancel.is_some_and(|c| c.load(AtomicOrdering::Relaxed)) {
             return Err(SearchError::Cancelled { expansions });
         }
-        let (x, y) = ((cur % w) as isize, (cur / w) as isize);
-        let g_cur = ws.g[cur];
+        let mut mask = match grid.moves {
+            Some(m) => m[cur],
+            None => moves_from(grid, cur),
+        };
+        let (x, y) = (cur % w, cur / w);
+        let g_cur = ws.nodes[cur].g;
         let c_cur = grid.cost[cur] as f64;
-        for (dx, dy, len) in MOVES {
-            let (nx, ny) = (x + dx, y + dy);
-            if nx < 0 || ny < 0 || nx >= w as isize || ny >= h as isize {
+        while mask != 0 {
+            let k = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let nb = cur.wrapping_add_signed(offsets[k]);
+            let node = ws.nodes[nb];
+            if node.stamp == expanded {
                 continue;
             }
-            let nb = ny as usize * w + nx as usize;
-            if ws.closed[nb] == gen || !passable(grid, cur, nb) {
-                continue;
-            }
-            if dx != 0 && dy != 0 {
-                let side_a = y as usize * w + nx as usize;
-                let side_b = ny as usize * w + x as usize;
-                if !passable(grid, cur, side_a) || !passable(grid, cur, side_b) {
-                    continue;
-                }
-            }
+            let (dx, dy, len) = MOVES[k];
             let g_new = g_cur + len * 0.5 * (c_cur + grid.cost[nb] as f64);
-            if ws.seen[nb] != gen || g_new < ws.g[nb] {
-                ws.seen[nb] = gen;
-                ws.g[nb] = g_new;
-                ws.parent[nb] = cur as u32;
-                let hn = octile(w, nb, goal);
-                ws.heap.push(Open {
+            if node.stamp != reached || g_new < node.g {
+                ws.nodes[nb] = Node {
+                    g: g_new,
+                    parent: cur as u32,
+                    stamp: reached,
+                };
+                let hn = octile(
+                    x.wrapping_add_signed(dx).abs_diff(gx),
+                    y.wrapping_add_signed(dy).abs_diff(gy),
+                );
+                ws.open.push(Open {
                     f: g_new + hn,
-                    h: hn,
+                    h: hn as f32,
                     idx: nb as u32,
                 });
             }
@@ -285,6 +394,7 @@ mod tests {
             cost,
             clearance: &clearance,
             min_clearance: 0.0,
+            moves: None,
         };
         search(&grid, s.1 * w + s.0, g.1 * w + g.0, &mut Workspace::new(), None)
     }
@@ -386,6 +496,7 @@ mod tests {
             cost: &cost,
             clearance: &clearance,
             min_clearance: 2.0,
+            moves: None,
         };
         let mut ws = Workspace::new();
         assert_eq!(search(&grid, 0, 3, &mut ws, None).unwrap().path, vec![0, 1, 2, 3]);
@@ -407,6 +518,7 @@ mod tests {
             cost: &cost,
             clearance: &clearance,
             min_clearance: 0.0,
+            moves: None,
         };
         let stop = AtomicBool::new(true);
         // A heavy cost everywhere except nothing: make the search wide by pointing at a far goal.
@@ -428,6 +540,46 @@ mod tests {
     }
 
     #[test]
+    fn wrong_moves_length_is_reported() {
+        let cost = vec![1.0f32; 6];
+        let moves = vec![0u8; 5];
+        let grid = SearchGrid {
+            width: 3,
+            height: 2,
+            cost: &cost,
+            clearance: &cost,
+            min_clearance: 0.0,
+            moves: Some(&moves),
+        };
+        assert_eq!(
+            search(&grid, 0, 5, &mut Workspace::new(), None),
+            Err(SearchError::SizeMismatch {
+                cost: 6,
+                clearance: 6,
+                moves: 5,
+                expected: 6
+            })
+        );
+    }
+
+    #[test]
+    fn open_list_pops_in_order() {
+        let mut open = OpenList::default();
+        let mut rng = 12345u64;
+        let mut want = Vec::new();
+        for i in 0..500u32 {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let f = ((rng >> 40) % 50) as f64;
+            let h = ((rng >> 20) % 7) as f32;
+            open.push(Open { f, h, idx: i });
+            want.push((f, h, i));
+        }
+        want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let got: Vec<(f64, f32, u32)> = std::iter::from_fn(|| open.pop()).map(|o| (o.f, o.h, o.idx)).collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
     fn workspace_reuse_gives_identical_results() {
         let (w, h, cost) = parse(&["....#.....", ".##.#.###.", ".#..#...#.", ".#.##..#..", "......#..."]);
         let clearance = vec![f32::INFINITY; w * h];
@@ -437,6 +589,7 @@ mod tests {
             cost: &cost,
             clearance: &clearance,
             min_clearance: 0.0,
+            moves: None,
         };
         let mut ws = Workspace::new();
         let a = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
@@ -448,6 +601,31 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
+        /// Precomputed move masks are only a speed-up: with random costs, clearances and an
+        /// inflation threshold (so starts inside the zone escape), results are identical.
+        #[test]
+        fn precomputed_moves_change_nothing(
+            w in 2usize..12,
+            h in 2usize..12,
+            seed in proptest::collection::vec(0u8..10, 144),
+            clear in proptest::collection::vec(0u8..6, 144),
+            min_clearance in 0u8..4,
+            s in 0usize..144,
+            g in 0usize..144,
+        ) {
+            let n = w * h;
+            let cost: Vec<f32> = (0..n).map(|i| if seed[i] == 0 { f32::INFINITY } else { 1.0 + seed[i] as f32 * 0.3 }).collect();
+            let clearance: Vec<f32> = (0..n).map(|i| clear[i] as f32).collect();
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None };
+            let moves = precompute_moves(&grid);
+            let fast = SearchGrid { moves: Some(&moves), ..grid };
+            let (s, g) = (s % n, g % n);
+            let mut ws = Workspace::new();
+            let a = search(&grid, s, g, &mut ws, None);
+            let b = search(&fast, s, g, &mut ws, None);
+            prop_assert_eq!(a, b);
+        }
+
         /// Unit costs: the A* path is as long as the 8-connected optimum (Dijkstra reference).
         /// Random costs ≥ 1: the A* cost equals Dijkstra's (admissible heuristic).
         #[test]
@@ -458,7 +636,7 @@ mod tests {
             cost[s] = 1.0;
             cost[g] = 1.0;
             let clearance = vec![f32::INFINITY; w * h];
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0 };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None };
             let r = search(&grid, s, g, &mut Workspace::new(), None);
             match (dijkstra(w, h, &cost, s, g), r) {
                 (None, Err(SearchError::NoPath { .. })) => {}

@@ -24,6 +24,14 @@
 //! shortest; and the quadratic is flat at `s` and steepest against the walls. With `w = 0` the
 //! planner is a plain shortest-path A*.
 //!
+//! # Search effort
+//! The octile heuristic counts every cell at factor 1, so wherever the path runs within
+//! `r + s` of a wall it underestimates and A* explores more than a plain shortest-path search.
+//! Bounding `c` keeps that in check: on the Willow Garage map (1165 x 945 cells of 5 cm,
+//! 325 676 safe cells), the corner-to-corner query expands 227 510 cells with the default
+//! weight 3 against 149 705 with weight 0: 1.5x, where an unbounded term would approach the
+//! Dijkstra flood of every reachable cell. (Measured with `dpoom bench planning plan`.)
+//!
 //! # Clearance and inflation
 //! The distance field is measured between cell centres; a cell's clearance is taken as
 //! `D − resolution/2` (to the edge of the nearest obstacle cell). Cells with clearance below
@@ -41,7 +49,7 @@ use std::sync::atomic::AtomicBool;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::astar::{search, SearchError, SearchGrid, Workspace};
+use super::astar::{precompute_moves, search, SearchError, SearchGrid, Workspace};
 use super::distance::{DistanceField, DistanceMethod};
 use super::geom::Point2;
 use super::grid::{Cell, CellState, OccupancyGrid};
@@ -183,6 +191,8 @@ pub struct PlanningMap {
     cost: Vec<f32>,
     /// `D − resolution/2`, in cells.
     clearance_cells: Vec<f32>,
+    /// The search's move masks (`crate::nav::astar::precompute_moves`), once per map.
+    moves: Vec<u8>,
 }
 
 fn obstacle_rule(policy: UnknownPolicy) -> impl Fn(CellState) -> bool {
@@ -221,12 +231,22 @@ impl PlanningMap {
                 (c as f32, (clearance_m / res) as f32)
             })
             .unzip();
+        let lim = grid.limits();
+        let moves = precompute_moves(&SearchGrid {
+            width: lim.width,
+            height: lim.height,
+            cost: &cost,
+            clearance: &clearance_cells,
+            min_clearance: (params.inflation_radius_m / lim.resolution_m) as f32,
+            moves: None,
+        });
         Self {
             grid,
             field,
             params: params.clone(),
             cost,
             clearance_cells,
+            moves,
         }
     }
 
@@ -338,6 +358,7 @@ impl PlanningMap {
             cost: &self.cost,
             clearance: &self.clearance_cells,
             min_clearance: minc,
+            moves: Some(&self.moves),
         };
         let found = search(&sg, si, gi, ws, cancel).map_err(|e| match e {
             SearchError::NoPath { expansions } => PlanError::NoPath { expansions },
