@@ -152,7 +152,8 @@ pub enum FollowerStatus {
 pub struct FollowerOutput {
     pub cmd: VelocityCommand,
     pub status: FollowerStatus,
-    /// The pure-pursuit target, for display.
+    /// The pure-pursuit target: for display, and for the local policy to steer to while it
+    /// has control (`LocalPolicy`).
     pub target: Option<Point2<f64>>,
     /// Distance from the robot to the path, meters.
     pub cross_track_m: f64,
@@ -265,7 +266,14 @@ pub fn follow(
         if d < best_d {
             (best_seg, best_pt, best_d) = (k, q, d);
         }
-        walked += (b - a).norm();
+        // Path length ahead of the robot's projection onto its current segment: measured from
+        // the segment's start instead, a segment longer than the window would hide every later
+        // one, progress would stall at its end and the pursuit point would fall behind.
+        walked += if k == state.segment {
+            (b - q).norm()
+        } else {
+            (b - a).norm()
+        };
         if walked > window_m {
             break;
         }
@@ -286,6 +294,14 @@ pub fn follow(
         };
     }
 
+    // The pure-pursuit point: where the follower steers, and where the local policy steers
+    // while it has control, so that it keeps to the path's side of an obstacle and around the
+    // path's corners instead of heading straight for the final goal through a wall.
+    let target = walk(path, best_seg, best_pt, params.lookahead_m)
+        .last()
+        .copied()
+        .unwrap_or(goal);
+
     // Local policy hand-over.
     state.local = hand_over(state.local, &input.morp, params);
     if state.local {
@@ -293,7 +309,7 @@ pub fn follow(
         return FollowerOutput {
             cmd: state.last_cmd,
             status: FollowerStatus::LocalPolicy { obstacle_ahead_m: d },
-            target: None,
+            target: Some(target),
             cross_track_m,
         };
     }
@@ -323,11 +339,6 @@ pub fn follow(
             }
         }
     }
-    let target = walk(path, best_seg, best_pt, params.lookahead_m)
-        .last()
-        .copied()
-        .unwrap_or(goal);
-
     // Pure pursuit towards the target, in the robot frame.
     let local = pose.inverse().transform_point(target);
     let l2 = local.coords.norm_squared().max(1e-12);
@@ -507,6 +518,16 @@ mod tests {
     }
 
     #[test]
+    fn segments_longer_than_the_search_window_still_progress() {
+        // The first leg (4 m) is longer than the progress window (2.6 m with the defaults).
+        let p = FollowerParams::default();
+        let path = pts(&[(0.0, 0.0), (4.0, 0.0), (4.0, 3.0)]);
+        let r = drive(Pose2::new(0.0, 0.0, 0.0), &path, &p, None, 6000);
+        assert_eq!(r.status, FollowerStatus::Arrived);
+        assert!(r.max_cross_track_m < 0.2, "cross-track {}", r.max_cross_track_m);
+    }
+
+    #[test]
     fn path_behind_turns_in_place_first() {
         let p = FollowerParams::default();
         let mut st = FollowerState::new();
@@ -577,6 +598,30 @@ mod tests {
             FollowerStatus::LocalPolicy { obstacle_ahead_m: 1.0 }
         );
         assert_eq!(tick(&mut st, None), FollowerStatus::Following);
+    }
+
+    #[test]
+    fn local_policy_is_given_the_pursuit_point_around_the_corner() {
+        let p = FollowerParams::default();
+        let mut st = FollowerState::new();
+        let path = pts(&[(0.0, 0.0), (2.0, 0.0), (2.0, 2.0)]);
+        let out = follow(
+            &mut st,
+            &Pose2::new(1.8, 0.0, 0.0),
+            &path,
+            &FollowerInput {
+                dt_s: 0.05,
+                morp: MorpReport {
+                    obstacle_ahead_m: Some(0.3),
+                },
+                map: None,
+            },
+            &p,
+        );
+        assert!(matches!(out.status, FollowerStatus::LocalPolicy { .. }), "{out:?}");
+        // 0.2 m to the corner, then the rest of the 0.5 m look-ahead up the next leg.
+        let t = out.target.unwrap();
+        assert!((t - Point2::new(2.0, 0.3)).norm() < 1e-9, "{t:?}");
     }
 
     #[test]
