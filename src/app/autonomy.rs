@@ -9,8 +9,11 @@
 //! As in the original integration, the path follower drives while the way ahead is clear and the
 //! local policy takes over when MORP reports an obstacle closer than the follower's
 //! `handover_distance_m` (released again beyond `release_distance_m`) in the
-//! lanes the robot is about to drive through; without a path (no map), the local policy drives
-//! straight at the goal, which is the paper's Gazebo experiment.
+//! lanes the robot is about to drive through, steering towards the follower's pursuit point. The
+//! path comes from the caller ([`Autonomy::set_path`]) or, when the stack has a map
+//! ([`Autonomy::set_planning_map`]), from the global planner, which plans each goal and plans
+//! again when the follower strays or finds the path blocked. Without a path (no map, or no
+//! route), the local policy drives straight at the goal, which is the paper's Gazebo experiment.
 
 use serde::{Deserialize, Serialize};
 
@@ -18,9 +21,11 @@ use crate::app::episode::{Controller, RobotState};
 use crate::app::telemetry::{Blocker, Command, Commander, LaneStop, LaneView, LocalPolicyKind};
 use crate::config::{check_range, Config, ConfigError};
 use crate::hw::{DepthFrame, VelocityCommand};
+use crate::nav::astar::Workspace;
 use crate::nav::follower::{follow, FollowerInput, FollowerState, FollowerStatus, MorpReport};
 use crate::nav::geom::{Point2, Pose2};
 use crate::nav::morp::{LaneStop as MorpStop, MorpError, MorpOutput, MorpParams, MorpScanner};
+use crate::nav::planner::{PlanError, PlanningMap};
 use crate::nav::policy::rb::MorpRb;
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
@@ -77,6 +82,10 @@ pub struct Autonomy {
     path: Vec<Point2<f64>>,
     follower: FollowerState,
     replan_requested: bool,
+    /// The global planner's map, when the robot has one (see [`Autonomy::set_planning_map`]).
+    planner: Option<(PlanningMap, Workspace)>,
+    /// Why planning to the current goal last failed; cleared by a new goal or map.
+    plan_failure: Option<PlanError>,
     estop: bool,
     teleop: Option<(f64, VelocityCommand)>,
     last_cmd: VelocityCommand,
@@ -97,6 +106,8 @@ impl Autonomy {
             path: Vec::new(),
             follower: FollowerState::new(),
             replan_requested: false,
+            planner: None,
+            plan_failure: None,
             estop: false,
             teleop: None,
             last_cmd: VelocityCommand::STOP,
@@ -138,6 +149,45 @@ impl Autonomy {
         &self.path
     }
 
+    /// Gives the stack a map to plan on (in the goal's frame), or takes it away. With a map,
+    /// every goal is planned from the current pose with the global planner before the follower
+    /// drives, and planned again whenever the follower strays from the path or finds it
+    /// blocked; the replan requests are then handled here rather than by the caller.
+    pub fn set_planning_map(&mut self, map: Option<PlanningMap>) {
+        self.planner = map.map(|m| (m, Workspace::new()));
+        self.path.clear();
+        self.plan_failure = None;
+    }
+
+    /// Why the last plan to the current goal failed, if it did (the local policy then drives
+    /// straight at the goal).
+    pub fn plan_failure(&self) -> Option<&PlanError> {
+        self.plan_failure.as_ref()
+    }
+
+    /// Plans from `pose` to the goal when there is a map and either no path yet or a replan
+    /// request. A failure is remembered (no retry every frame) until the next request.
+    fn plan_if_needed(&mut self, pose: Pose2, goal: Pose2) {
+        let Some((map, ws)) = self.planner.as_mut() else {
+            return;
+        };
+        let replan = std::mem::take(&mut self.replan_requested);
+        if !replan && (!self.path.is_empty() || self.plan_failure.is_some()) {
+            return;
+        }
+        match map.plan(pose.position(), goal.position(), ws, None) {
+            Ok(plan) => {
+                self.path = plan.waypoints;
+                self.follower.reset();
+                self.plan_failure = None;
+            }
+            Err(e) => {
+                self.path.clear();
+                self.plan_failure = Some(e);
+            }
+        }
+    }
+
     /// Whether the follower found the robot off its path or the path blocked since the last
     /// call (the planner should plan again). Reading it clears it.
     pub fn take_replan_request(&mut self) -> bool {
@@ -160,6 +210,7 @@ impl Autonomy {
             Command::SetGoal(g) => {
                 self.goal = Some(*g);
                 self.path.clear();
+                self.plan_failure = None;
                 self.rb.reset();
             }
             Command::CancelGoal => {
@@ -278,6 +329,7 @@ impl Autonomy {
             self.path.clear();
             return (VelocityCommand::STOP, Commander::Idle, Blocker::GoalReached);
         }
+        self.plan_if_needed(pose, goal);
         // With a global path, the follower drives until MORP sees something close ahead; the
         // local policy then steers towards the follower's pursuit point.
         let mut local_target = goal.position();
@@ -286,7 +338,7 @@ impl Autonomy {
             let input = FollowerInput {
                 dt_s,
                 morp: MorpReport { obstacle_ahead_m },
-                map: None,
+                map: self.planner.as_ref().map(|(m, _)| m),
             };
             let out = follow(&mut self.follower, &pose, &self.path, &input, &self.cfg.follower);
             match out.status {
