@@ -14,8 +14,13 @@ use dpoom::nav::distance::{signed_distance_fmm, DistanceField, DistanceMethod, F
 use dpoom::nav::grid::CellState;
 use dpoom::nav::planner::{PlannerParams, PlanningMap};
 
+/// The Willow Garage map under `$DPOOM_SHARED_DATA` (for worktrees that are not next to
+/// `shared/`), else `../shared/data` beside the repository.
 fn willow() -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/maps/willow/willow-full-0.05.yaml");
+    let data = std::env::var_os("DPOOM_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    let p = data.join("maps/willow/willow-full-0.05.yaml");
     p.exists().then_some(p)
 }
 
@@ -42,7 +47,7 @@ fn distance(c: &mut Criterion) {
 
 fn willow_planning(c: &mut Criterion) {
     let Some(path) = willow() else {
-        eprintln!("skipping Willow benchmarks: ../shared/data/maps is absent");
+        eprintln!("skipping Willow benchmarks: no maps/willow under $DPOOM_SHARED_DATA or ../shared/data");
         return;
     };
     let grid = match load_map(&path) {
