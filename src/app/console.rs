@@ -28,6 +28,7 @@ use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::{DepthFrame, VelocityCommand};
 use crate::nav::grid::OccupancyGrid;
+use crate::nav::planner::PlanningMap;
 
 pub fn run_console_on_sim(args: &RunArgs, cfg: Config) -> anyhow::Result<()> {
     let scenario = load_scenario_with_people(&cfg.sim.world, cfg.sim.seed, cfg.sim.people_count)
@@ -146,6 +147,8 @@ fn describe_end(task: &str, r: anyhow::Result<()>) -> String {
 /// MORP, the policy and the telemetry snapshot, on every frame.
 async fn control_task(cfg: Config, mut w: Wiring, map: Arc<OccupancyGrid>) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg)?;
+    // The world's true map stands for a saved map until localization runs in the loop.
+    autonomy.set_planning_map(Some(PlanningMap::new((*map).clone(), &cfg.planner)));
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);

@@ -275,3 +275,26 @@ pub fn run_episode(
         battery_v,
     }
 }
+
+/// A trajectory as CSV: `t_s,x_m,y_m,yaw_rad,v_mps,w_radps` and each person's position
+/// (`person{k}_x_m,person{k}_y_m`), one row per sample (10 Hz).
+pub fn trajectory_csv(trajectory: &[TrajectoryPoint], people: usize) -> String {
+    use std::fmt::Write as _;
+    let mut csv = String::from("t_s,x_m,y_m,yaw_rad,v_mps,w_radps");
+    for k in 0..people {
+        let _ = write!(csv, ",person{k}_x_m,person{k}_y_m");
+    }
+    csv.push('\n');
+    for p in trajectory {
+        let _ = write!(
+            csv,
+            "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            p.t_s, p.x_m, p.y_m, p.yaw_rad, p.v_mps, p.w_radps
+        );
+        for xy in &p.people_xy_m {
+            let _ = write!(csv, ",{:.4},{:.4}", xy[0], xy[1]);
+        }
+        csv.push('\n');
+    }
+    csv
+}

@@ -15,6 +15,7 @@ use crate::app::worlds::load_scenario_with_people;
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::nav::geom::Pose2;
+use crate::nav::planner::PlanningMap;
 
 #[derive(Debug, Clone, Args, Default)]
 pub struct RunArgs {
@@ -34,6 +35,9 @@ pub struct RunArgs {
     /// adds the stereo shadow and edge dropout of the noise model).
     #[arg(long)]
     pub full_frames: bool,
+    /// Headless: write the robot's (and people's) trajectory as CSV to this file.
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<std::path::PathBuf>,
     /// Simulated world (overrides `sim.world`): building, room, empty, a map .yaml or a .world file.
     #[arg(long, value_name = "WORLD")]
     pub world: Option<String>,
@@ -106,8 +110,12 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
     let scenario = load_scenario_with_people(&cfg.sim.world, cfg.sim.seed, cfg.sim.people_count)
         .with_context(|| format!("loading world `{}`", cfg.sim.world))?;
     let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0)).or(scenario.goal);
+    // The world's true map stands for a saved map until localization runs in the loop (the
+    // console does the same).
+    let map = scenario.world.rasterize(0.05, cfg.robot.height_m, cfg.robot.max_step_m);
     let mut sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
     let mut controller = Autonomy::new(&cfg).context("building the control stack")?;
+    controller.set_planning_map(Some(PlanningMap::new(map, &cfg.planner)));
     let params = EpisodeParams {
         max_time_s: args.duration_s,
         platform_factor: 0.0,
@@ -115,7 +123,12 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         full_frames: args.full_frames,
         ..EpisodeParams::default()
     };
+    let people = sim.people().len();
     let result = run_episode(&mut sim, &mut controller, goal, &params);
+    if let Some(path) = &args.trajectory {
+        std::fs::write(path, crate::app::episode::trajectory_csv(&result.trajectory, people))
+            .with_context(|| format!("writing the trajectory to {}", path.display()))?;
+    }
     let mut rates = BTreeMap::new();
     if result.sim_s > 0.0 {
         rates.insert("camera".to_string(), result.frames as f64 / result.sim_s);

@@ -9,5 +9,6 @@ mod morp_cli;
 mod orca_reference;
 mod plan_cli;
 mod run_cli;
+mod sim_follow;
 mod slam_cli;
 mod ui_layout;
