@@ -83,6 +83,9 @@ pub struct RunSummary {
     pub goal_reached: bool,
     pub outcome: Outcome,
     pub collision: Option<String>,
+    /// Why the global planner found no path to the goal, if it did not (the local policy then
+    /// drives straight at the goal).
+    pub plan_error: Option<String>,
     pub final_pose: Pose2,
     pub battery_v: Option<f64>,
     pub frames: u64,
@@ -152,6 +155,7 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         goal_reached: result.outcome == Outcome::Success,
         outcome: result.outcome,
         collision: sim.first_contact().map(|(t, c)| format!("{c:?} at {t:.2} s")),
+        plan_error: controller.plan_failure().map(|e| e.to_string()),
         final_pose: result.final_pose,
         battery_v: result.battery_v,
         frames: result.frames,
