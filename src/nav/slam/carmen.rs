@@ -167,6 +167,8 @@ pub fn laser_params(base: &SlamParams, laser: &LaserSetup) -> SlamParams {
     let mut p = base.clone();
     p.inline_loop_closure = true;
     p.matcher.angular_step_range_m = laser.max_range_m.min(10.0);
+    // the laser's whole range, less the same margin the depth scan keeps
+    p.match_max_range_m = (laser.max_range_m - (base.scan.max_range_m - base.match_max_range_m)).max(0.5);
     p.loop_closure.max_anchor_distance_m = p.loop_closure.max_anchor_distance_m.max(laser.max_range_m.min(15.0));
     p
 }

@@ -61,9 +61,15 @@ impl Default for MatcherParams {
             angular_step_range_m: 4.0,
             refine_iterations: 12,
             occupied_weight: 1.0,
-            translation_weight: 3.0,
+            // Cartographer's 2D default. 3 let the refinement wander 2-4 cm per scan along a
+            // single wall in view (a flat direction of the cost) on the synthetic loop.
+            translation_weight: 10.0,
             rotation_weight: 1.0,
-            search_distance_weight: 5.0,
+            // exp(-100 d²): a candidate 5 cm or 0.05 rad from the prediction needs a 28 %
+            // better fit. Wheels + gyro at 30 Hz are off by millimetres per frame; 5 (the old
+            // value, 1 % at 5 cm) let cell-quantisation noise of the nearest-cell score pick
+            // arbitrary cells along a wall. Larger offsets are the branch-and-bound's job.
+            search_distance_weight: 100.0,
             min_score: 0.3,
             min_points: 10,
         }
@@ -188,8 +194,14 @@ pub fn match_scan(
         }
     }
     // Translation pulled to the prediction, rotation to the correlative yaw (Cartographer).
+    // Refined from the correlative optimum and from the prediction, keeping the lower cost:
+    // where the scene leaves a direction unconstrained (one wall in view) the lattice optimum
+    // is an arbitrary cell along it, and the bicubic cost has ripples that can hold the
+    // refinement there instead of letting the prior bring it back.
     let prior = Pose2::new(prediction.x_m, prediction.y_m, best.pose.yaw_rad);
-    let refined = refine(grid, points, &best.pose, &prior, params);
+    let (from_best, cost_best) = refine_with_cost(grid, points, &best.pose, &prior, params);
+    let (from_pred, cost_pred) = refine_with_cost(grid, points, prediction, &prior, params);
+    let refined = if cost_pred <= cost_best { from_pred } else { from_best };
     let score = score_nearest(grid, points, &refined).max(score_nearest(grid, points, &best.pose));
     (score >= params.min_score).then_some(MatchResult { pose: refined, score })
 }
@@ -203,8 +215,19 @@ pub fn refine(
     prior: &Pose2,
     params: &MatcherParams,
 ) -> Pose2 {
+    refine_with_cost(grid, points, initial, prior, params).0
+}
+
+/// [`refine`] and the final cost.
+fn refine_with_cost(
+    grid: &MatchGrid,
+    points: &[Point2<f64>],
+    initial: &Pose2,
+    prior: &Pose2,
+    params: &MatcherParams,
+) -> (Pose2, f64) {
     if points.is_empty() {
-        return *initial;
+        return (*initial, 0.0);
     }
     let w_occ = params.occupied_weight / (points.len() as f64).sqrt();
     let (wt, wr) = (params.translation_weight, params.rotation_weight);
@@ -271,7 +294,7 @@ pub fn refine(
             break;
         }
     }
-    pose
+    (pose, current)
 }
 
 /// One level of the max-pyramid: `value(c, r) = max` of the base grid over
@@ -576,7 +599,14 @@ pub(crate) mod tests {
         let truth = Pose2::new(0.3, -0.2, 0.4);
         let scan = ray_cast(&test_world(), &truth, 171, 1.5, 4.0);
         let pred = Pose2::new(0.36, -0.26, 0.46);
-        let r = match_scan(g.match_grid(), &scan.hits, &pred, &MatcherParams::default()).unwrap();
+        // Weak priors, as for a poor odometry: the frame-loop defaults trust wheels + gyro and
+        // keep a prediction this far off (8.5 cm, 0.06 rad) closer to itself.
+        let params = MatcherParams {
+            translation_weight: 3.0,
+            search_distance_weight: 5.0,
+            ..MatcherParams::default()
+        };
+        let r = match_scan(g.match_grid(), &scan.hits, &pred, &params).unwrap();
         assert!(r.pose.distance_to(&truth) < 0.03, "{:?}", r.pose);
         assert!(wrap_angle(r.pose.yaw_rad - truth.yaw_rad).abs() < 0.01, "{:?}", r.pose);
         assert!(r.score > 0.6, "{}", r.score);

@@ -9,6 +9,9 @@
 //!   [`MatchGrid`] of the same cells up to date, and thresholds into the shared
 //!   [`OccupancyGrid`].
 //!
+//! The matching view scores only occupancy: free and unknown cells both read
+//! `unknown_probability`, so the cost is symmetric about a wall (see `LogOddsGrid::update`).
+//!
 //! Every cell is updated at most once per scan (hits win over misses), as Cartographer does, so
 //! that the many rays crossing the cells next to the sensor do not count many times.
 
@@ -234,7 +237,8 @@ impl LogOddsGrid {
         self.matching.limits()
     }
 
-    /// The matching view (hit probabilities, `unknown_probability` where never observed).
+    /// The matching view: the hit probability of cells believed occupied (p > 0.5), and
+    /// `unknown_probability` everywhere else (never observed, or believed free).
     pub fn match_grid(&self) -> &MatchGrid {
         &self.matching
     }
@@ -332,7 +336,15 @@ impl LogOddsGrid {
         let l = l.clamp(self.l_min, self.l_max);
         self.log_odds[i] = l;
         self.observed[i] = true;
-        self.matching.set_index(i, probability_of(l));
+        let p = probability_of(l);
+        // Only evidence of occupancy scores: a cell believed free reads like an unknown one.
+        // Otherwise a young submap (free cells at 0.45 after one miss, unknown ones at 0.1)
+        // rewards points for landing on the sensor's side of a wall, and every scan is pulled
+        // toward the camera by up to half a cell: that was the tracking drift (ATE 0.37 m on
+        // the synthetic CARMEN room), measured as a 3 cm offset when matching a scan from its
+        // true pose against a one-scan map.
+        let v = if p > 0.5 { p } else { self.matching.unknown };
+        self.matching.set_index(i, v);
     }
 
     /// Ray-casts a scan taken at `grid_from_base`: every hit cell gets the hit update, every
@@ -462,6 +474,8 @@ mod tests {
         let mid = lim.cell_of(Point2::new(0.5, 0.01)).unwrap();
         assert!(g.probability(hit).unwrap() > 0.9);
         assert!(g.probability(mid).unwrap() < 0.2);
+        // the matching view scores free space like unknown space
+        assert_eq!(g.match_grid().nearest(Point2::new(0.5, 0.01)), g.match_grid().unknown());
         let occ = g.to_occupancy();
         assert_eq!(occ.get(hit), Some(CellState::Occupied));
         assert_eq!(occ.get(mid), Some(CellState::Free));

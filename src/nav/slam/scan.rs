@@ -11,7 +11,8 @@
 //! floor plane are floor, which is dropped as an obstacle but kept as free-space evidence (the
 //! farthest floor point per beam becomes a miss). Obstacle points are binned by bearing into
 //! `num_beams` beams across the camera's horizontal field of view and the nearest per beam is
-//! kept. Overhangs above the robot are ignored, as the robot drives under them.
+//! kept, at its own bearing (not the beam's centre, which would bias oblique walls).
+//! Overhangs above the robot are ignored, as the robot drives under them.
 //!
 //! The bearing and horizontal range scale of each pixel's ray do not depend on depth, so they
 //! are tabulated once per camera model: the per-pixel work is a few multiply-adds.
@@ -211,6 +212,8 @@ struct PixelRay {
     planar_per_m: f32,
     /// Height change per meter of z-depth.
     dz_per_m: f32,
+    /// The ray's horizontal bearing in `base_link`, as (cos, sin).
+    dir: [f32; 2],
 }
 
 /// Turns depth frames into virtual scans; caches the per-pixel table of the last camera model.
@@ -222,6 +225,8 @@ pub struct VirtualScanner {
     half_fov_rad: f64,
     // per-beam scratch
     nearest_m: Vec<f32>,
+    /// Bearing (cos, sin) of the pixel that gave `nearest_m`.
+    nearest_dir: Vec<[f32; 2]>,
     floor_far_m: Vec<f32>,
 }
 
@@ -234,6 +239,7 @@ impl VirtualScanner {
             table: Vec::new(),
             half_fov_rad: 0.0,
             nearest_m: vec![f32::INFINITY; n],
+            nearest_dir: vec![[1.0, 0.0]; n],
             floor_far_m: vec![0.0; n],
         }
     }
@@ -268,6 +274,7 @@ impl VirtualScanner {
                     beam: beam as u16,
                     planar_per_m: d[0].hypot(d[1]) as f32,
                     dz_per_m: d[2] as f32,
+                    dir: [bearing.cos() as f32, bearing.sin() as f32],
                 });
             }
         }
@@ -314,6 +321,7 @@ impl VirtualScanner {
                 }
             } else if z >= zmin && z <= zmax && range < self.nearest_m[b] {
                 self.nearest_m[b] = range;
+                self.nearest_dir[b] = ray.dir;
             }
         }
         let n = p.num_beams;
@@ -328,8 +336,13 @@ impl VirtualScanner {
             let (s, c) = a.sin_cos();
             let r = self.nearest_m[b];
             if r.is_finite() {
+                // At the nearest pixel's own bearing, not the beam's centre: on a wall seen
+                // obliquely the nearest return of a beam lies at its edge, and placing it at
+                // the centre would pull the wall toward the camera by a view-dependent amount
+                // (1-2 cm at 3 m), which different views then disagree on.
+                let [dc, ds] = self.nearest_dir[b];
                 scan.hits
-                    .push(Point2::new(origin.x + c * r as f64, origin.y + s * r as f64));
+                    .push(Point2::new(origin.x + (dc * r) as f64, origin.y + (ds * r) as f64));
             } else if self.floor_far_m[b] > 0.0 {
                 let r = self.floor_far_m[b] as f64;
                 scan.misses.push(Point2::new(origin.x + c * r, origin.y + s * r));
@@ -405,7 +418,8 @@ mod tests {
         let scan = vs.scan(&img, &intr, &mount);
         assert!(scan.hits.len() > 150, "{}", scan.hits.len());
         for h in &scan.hits {
-            assert!((h.x - 2.0).abs() < 0.02, "hit at {h:?}");
+            // exact up to the f32 ray table: hits sit at their pixel's bearing
+            assert!((h.x - 2.0).abs() < 1e-3, "hit at {h:?}");
         }
         // no wall: only floor, which yields misses and no hits
         let floor_only = render_wall(&intr, &mount, 1000.0);

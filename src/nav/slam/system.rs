@@ -69,6 +69,13 @@ pub struct SlamParams {
     pub optimize_every_n_closures: usize,
     /// Hits closer together than this are thinned before matching, meters.
     pub hit_spacing_m: f64,
+    /// Only hits this close to the sensor are matched (all are mapped), meters. Below the
+    /// sensor's range it keeps out the points beyond the submap's edge (the last keyframe's
+    /// range), which land in unknown cells and pull scans back toward the mapped part. 3.5
+    /// for the 4 m virtual scan halved the shortfall of the straight-drive test (-23 -> -14 cm)
+    /// but made loop closure on the synthetic loop worse (fewer points per closure), so the
+    /// default keeps every hit.
+    pub match_max_range_m: f64,
     /// Voxel edge of keyframe clouds and of the 3D map, meters.
     pub cloud_voxel_m: f64,
     /// Run loop-closure searches inside `push_*` (offline use) instead of handing them out.
@@ -86,11 +93,15 @@ impl Default for SlamParams {
             optimizer: OptimizerParams::default(),
             keyframe_distance_m: 0.15,
             keyframe_angle_rad: 0.15,
-            submap_keyframes: 40,
+            // Measured on the synthetic loop of the tests (85 deg, 4 m scans, 3 % scale and
+            // 1.1 deg/m yaw odometry error): 40 gave 0.11 m ATE over one lap, 30 gave 0.05 m;
+            // a submap that lives long keeps more of the early drift baked into its cells.
+            submap_keyframes: 30,
             odometry_sigma_xy_m: 0.02,
             odometry_sigma_yaw_rad: 0.01,
             optimize_every_n_closures: 3,
             hit_spacing_m: 0.03,
+            match_max_range_m: 4.0,
             cloud_voxel_m: 0.05,
             inline_loop_closure: false,
         }
@@ -122,6 +133,7 @@ impl SlamParams {
             10_000,
         )?;
         check_range("slam.hit_spacing_m", self.hit_spacing_m, 0.0, 1.0)?;
+        check_range("slam.match_max_range_m", self.match_max_range_m, 0.1, 1000.0)?;
         check_range("slam.cloud_voxel_m", self.cloud_voxel_m, 0.005, 1.0)?;
         Ok(())
     }
@@ -323,7 +335,13 @@ impl SlamSystem {
             self.map_from_odom = start.compose(&odom_from_base.inverse());
         }
         let prediction = self.map_from_odom.compose(&odom_from_base);
-        let points = Arc::new(scan.thinned_hits(self.params.hit_spacing_m));
+        let max2 = self.params.match_max_range_m.powi(2);
+        let points: Vec<Point2<f64>> = scan
+            .thinned_hits(self.params.hit_spacing_m)
+            .into_iter()
+            .filter(|p| (p - scan.origin_m).norm_squared() <= max2)
+            .collect();
+        let points = Arc::new(points);
         let (mut estimate, mut matched, mut score) = (prediction, false, 0.0);
         if let Some(&sm) = self.active.first() {
             let anchor = self.graph.poses[self.submaps[sm].anchor];
@@ -740,7 +758,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "known failure, see the slam report: frame-to-submap tracking drifts on this synthetic scene"]
+    #[ignore = "known failure: tracking is fixed (one-lap open-loop ATE 0.66 -> 0.05-0.1 m) but loop closure leaves 0.076 m on two laps against the 0.05 m bar; see the slam2 report"]
     fn scan_matching_beats_odometry_and_loop_closure_tightens_the_map() {
         let (open, truth) = run(false, 2);
         let open_ate = ate(&open, &truth);
@@ -878,7 +896,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "known failure, see the slam report: frame-to-submap tracking drifts on this synthetic scene"]
+    #[ignore = "known failure: with perfect wheels the estimate falls 13-23 cm short over 1.5 m with only one wall in view (points past the submap's edge pull it back); see the slam2 report"]
     fn depth_frames_wheels_and_gyro_drive_the_whole_pipeline() {
         let intr = Intrinsics::from_fov(212, 120, 85.2f64.to_radians(), 58f64.to_radians());
         let mount = CameraMount {
