@@ -20,6 +20,10 @@ fn args() -> SlamArgs {
     SlamArgs {
         carmen: None,
         g2o: None,
+        sim: None,
+        duration_s: 120.0,
+        json: false,
+        sim_resolution: None,
         out: None,
         map: None,
         max_range_m: 20.0,
@@ -118,7 +122,6 @@ fn cast(world: &[Seg], p: &Pose2, angle: f64) -> f64 {
 }
 
 #[test]
-#[ignore = "known failure, see the slam report: ATE 0.37 m against the 0.05 m bar (tracking drift)"]
 fn carmen_log_is_mapped_with_one_pose_per_scan() {
     // A loop around the box, twice, scans every 5 cm; odometry drifts in yaw.
     let corners = [(-2.5, -2.0), (2.5, -2.0), (2.5, 2.0), (-2.5, 2.0), (-2.5, -2.0)];
@@ -206,4 +209,44 @@ fn carmen_log_is_mapped_with_one_pose_per_scan() {
     assert!(pgm.iter().filter(|&&b| b == 0).count() > 300, "few occupied cells");
     assert!(dir.path().join("maps/room.graph.json").exists());
     assert!(dir.path().join("maps/room.ply").exists());
+}
+
+/// Simulated seconds of the test tour, and the ATE it must stay under (the bound is the issue's
+/// target, not yet a measured pass).
+const SIM_TEST_DURATION_S: f64 = 40.0;
+const SIM_TEST_ATE_BOUND_M: f64 = 0.05;
+
+/// `dpoom slam --sim building`: a short seeded tour of the procedural building with rendered
+/// depth (424x240 to keep the test quick), wheel ticks and gyro with the default noise.
+#[test]
+#[ignore = "not yet measured to pass: the run takes > 10 min in the dev profile; run with `cargo test --release --test slam_cli -- --ignored` (see the slam2 report)"]
+fn sim_tour_of_the_building_is_tracked_and_mapped() {
+    let mut cfg = Config::default();
+    cfg.camera.width_px = 424;
+    cfg.camera.height_px = 240;
+    let r = dpoom::app::slam_sim::run_slam_sim(&cfg, "building", SIM_TEST_DURATION_S).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&r).unwrap());
+    assert!(r.path_length_m > 5.0, "the route barely moved: {} m", r.path_length_m);
+    assert!(r.keyframes > 20, "{} keyframes", r.keyframes);
+    assert!(r.ate_rmse_m < SIM_TEST_ATE_BOUND_M, "ATE RMSE {} m", r.ate_rmse_m);
+    assert!(
+        r.map.occupied_cells > 200 && r.map.occupied_near_truth > 0.95,
+        "map off the walls: {:?}",
+        r.map
+    );
+    // the CLI front door on the same world, JSON out
+    let a = SlamArgs {
+        sim: Some("building".into()),
+        duration_s: 2.0,
+        json: true,
+        sim_resolution: Some("212x120".into()),
+        ..args()
+    };
+    run(&a, &cfg).unwrap();
+    let bad = SlamArgs {
+        sim_resolution: Some("212by120".into()),
+        ..a
+    };
+    let e = format!("{:#}", run(&bad, &cfg).unwrap_err());
+    assert!(e.contains("212by120"), "{e}");
 }

@@ -6,6 +6,9 @@
 //!   (map_server), `STEM.ply` (cloud, empty for a 2D laser), `STEM.graph.json` (resumable).
 //! - `--g2o FILE [--out FILE]`: optimises a 2D g2o pose graph, prints the initial and final
 //!   objective (chi²) and writes the optimised graph to `--out` when given.
+//! - `--sim WORLD --duration-s N [--json] [--sim-resolution WxH]`: drives a seeded tour in the
+//!   simulator with SLAM on and reports ATE, RPE, map agreement and frame time
+//!   ([`crate::app::slam_sim`]).
 //!
 //! File reading and writing live here; everything else is `nav::slam`.
 
@@ -13,9 +16,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
+use crate::app::maps::{save_map_server, ImageFormat};
+use crate::app::slam_sim::run_slam_sim;
 use crate::config::Config;
 use crate::nav::slam::carmen::{laser_params, map_carmen_log, parse_carmen, LaserSetup};
-use crate::nav::slam::export::{encode_map_yaml, encode_pgm, encode_ply, encode_trajectory};
+use crate::nav::slam::export::{encode_ply, encode_trajectory};
 use crate::nav::slam::g2o::{parse_g2o, write_g2o};
 use crate::nav::slam::pose_graph::{OptimizerParams, RobustKernel};
 use crate::nav::slam::{SlamParams, WheelGeometry};
@@ -23,11 +28,24 @@ use crate::nav::slam::{SlamParams, WheelGeometry};
 #[derive(Debug, Clone, clap::Args)]
 pub struct SlamArgs {
     /// A CARMEN log (FLASER + ODOM lines) to map.
-    #[arg(long, value_name = "LOG", conflicts_with = "g2o")]
+    #[arg(long, value_name = "LOG", conflicts_with_all = ["g2o", "sim"])]
     pub carmen: Option<PathBuf>,
     /// A 2D g2o pose graph (VERTEX_SE2, EDGE_SE2) to optimise.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "sim")]
     pub g2o: Option<PathBuf>,
+    /// Drive a seeded tour through a simulated world (`building`, `room`, a map .yaml or a
+    /// Gazebo .world) with SLAM on, and grade it against ground truth. The seed is `sim.seed`.
+    #[arg(long, value_name = "WORLD")]
+    pub sim: Option<String>,
+    /// Simulated seconds to drive (`--sim`).
+    #[arg(long, default_value_t = 120.0)]
+    pub duration_s: f64,
+    /// Print the `--sim` report as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Camera resolution for `--sim` as WIDTHxHEIGHT (default: the configured camera's).
+    #[arg(long, value_name = "WxH")]
+    pub sim_resolution: Option<String>,
     /// Output: the per-scan trajectory (CARMEN) or the optimised graph (g2o).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -48,10 +66,11 @@ pub struct SlamArgs {
 
 /// Runs the subcommand.
 pub fn run(args: &SlamArgs, cfg: &Config) -> Result<()> {
-    match (&args.carmen, &args.g2o) {
-        (Some(log), None) => run_carmen(args, log, cfg),
-        (None, Some(graph)) => run_g2o(args, graph),
-        _ => bail!("dpoom slam needs exactly one of --carmen LOG or --g2o FILE"),
+    match (&args.carmen, &args.g2o, &args.sim) {
+        (Some(log), None, None) => run_carmen(args, log, cfg),
+        (None, Some(graph), None) => run_g2o(args, graph),
+        (None, None, Some(world)) => run_sim(args, world, cfg),
+        _ => bail!("dpoom slam needs exactly one of --carmen LOG, --g2o FILE or --sim WORLD"),
     }
 }
 
@@ -97,24 +116,12 @@ fn run_carmen(args: &SlamArgs, log_path: &Path, cfg: &Config) -> Result<()> {
     let poses_path = args.out.clone().unwrap_or_else(|| with_suffix(&stem, ".poses"));
     let trajectory = sys.trajectory();
     write(&poses_path, encode_trajectory(&trajectory).as_bytes())?;
-    let grid_params = sys.params().grid.clone();
     let grid = sys.occupancy_grid().clone();
-    let pgm_path = with_suffix(&stem, ".pgm");
-    let pgm_name = pgm_path
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    write(&pgm_path, &encode_pgm(&grid))?;
-    write(
-        &with_suffix(&stem, ".yaml"),
-        encode_map_yaml(
-            &grid,
-            &pgm_name,
-            grid_params.occupied_threshold,
-            grid_params.free_threshold,
-        )
-        .as_bytes(),
-    )?;
+    let yaml_path = with_suffix(&stem, ".yaml");
+    if let Some(dir) = yaml_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    save_map_server(&grid, &yaml_path, ImageFormat::Pgm)?;
     write(
         &with_suffix(&stem, ".ply"),
         encode_ply(&sys.voxel_map().centroids()).as_bytes(),
@@ -140,6 +147,75 @@ fn run_carmen(args: &SlamArgs, log_path: &Path, cfg: &Config) -> Result<()> {
         "poses {}  map {}.{{yaml,pgm,ply,graph.json}}",
         poses_path.display(),
         stem.display()
+    );
+    Ok(())
+}
+
+/// Parses `WIDTHxHEIGHT`.
+fn parse_resolution(text: &str) -> Result<(usize, usize)> {
+    let (w, h) = text
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--sim-resolution `{text}` is not WIDTHxHEIGHT"))?;
+    let w: usize = w
+        .trim()
+        .parse()
+        .with_context(|| format!("--sim-resolution width `{w}` is not a count"))?;
+    let h: usize = h
+        .trim()
+        .parse()
+        .with_context(|| format!("--sim-resolution height `{h}` is not a count"))?;
+    Ok((w, h))
+}
+
+fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
+    let mut cfg = cfg.clone();
+    if let Some(r) = &args.sim_resolution {
+        let (w, h) = parse_resolution(r)?;
+        cfg.camera.width_px = w;
+        cfg.camera.height_px = h;
+        cfg.camera.validate().context("--sim-resolution")?;
+    }
+    let report = run_slam_sim(&cfg, world, args.duration_s)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {:.0} s, {:.1} m driven, {} frames, {} keyframes, {} submaps, {} goals reached",
+        report.world,
+        report.duration_s,
+        report.path_length_m,
+        report.frames,
+        report.keyframes,
+        report.submaps,
+        report.goals_reached
+    );
+    println!(
+        "ATE RMSE {:.3} m (max {:.3} m, odometry {:.3} m)  RPE {:.4} m/m (odometry {:.4})  max yaw error {:.4} rad",
+        report.ate_rmse_m,
+        report.ate_max_m,
+        report.odometry_ate_rmse_m,
+        report.rpe_per_m,
+        report.odometry_rpe_per_m,
+        report.max_yaw_error_rad
+    );
+    println!(
+        "closures accepted {} rejected {}  map: {:.1} % of {} occupied cells within {} m of a wall, {:.1} % of {} free cells truly free",
+        report.closures_accepted,
+        report.closures_rejected,
+        100.0 * report.map.occupied_near_truth,
+        report.map.occupied_cells,
+        report.map.tolerance_m,
+        100.0 * report.map.free_truly_free,
+        report.map.free_cells
+    );
+    println!(
+        "frame loop median {:.2} ms (p95 {:.2}, max {:.2}); loop-closure searches median {:.2} ms, total {:.0} ms",
+        report.frame_time_ms.median_ms,
+        report.frame_time_ms.p95_ms,
+        report.frame_time_ms.max_ms,
+        report.loop_search_time_ms.median_ms,
+        report.loop_search_time_ms.total_ms
     );
     Ok(())
 }

@@ -24,6 +24,7 @@ pub mod maps;
 pub mod rates;
 pub mod recorder;
 pub mod run;
+pub mod slam_sim;
 pub mod telemetry;
 pub mod ui;
 pub mod worlds;

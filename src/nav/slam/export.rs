@@ -1,9 +1,8 @@
 //! Byte encodings of what mapping produces (pure: the files are written by `app::cmd_slam`).
 //!
-//! - [`encode_pgm`] / [`encode_map_yaml`]: the 2D map in ROS map_server format (binary P5 PGM,
-//!   254 free / 0 occupied / 205 unknown as `map_saver` writes, top row = highest y).
-//!   **Stand-in:** the planning engineer's shared `src/nav/grid_io.rs` will own map_server I/O;
-//!   swap these two for it once it lands (same format, so files do not change).
+//! - The 2D map is saved in ROS map_server format by the shared encoder,
+//!   [`crate::nav::grid_io::encode_pgm`] / [`crate::nav::grid_io::encode_map_server_yaml`]
+//!   (through `app::maps::save_map_server`); there is no SLAM-specific copy.
 //! - [`encode_ply`]: the 3D voxel cloud as ASCII PLY (x, y, z float vertices).
 //! - [`encode_trajectory`]: one `timestamp x y theta` line per scan (TUM-like, planar).
 //! - [`SavedSession`]: the pose graph with every keyframe's scan and cloud, as JSON, so a later
@@ -16,33 +15,6 @@ use serde::{Deserialize, Serialize};
 use super::pose_graph::PoseGraph;
 use super::scan::Scan;
 use crate::nav::geom::Pose2;
-use crate::nav::grid::{Cell, CellState, OccupancyGrid};
-
-/// Binary PGM (P5) of a trinary grid, rows flipped so the image's top is the map's highest y.
-pub fn encode_pgm(grid: &OccupancyGrid) -> Vec<u8> {
-    let (w, h) = (grid.width(), grid.height());
-    let mut out = format!("P5\n# dpoom slam map\n{w} {h}\n255\n").into_bytes();
-    out.reserve(w * h);
-    for row in (0..h).rev() {
-        for col in 0..w {
-            out.push(match grid.get(Cell::new(col, row)) {
-                Some(CellState::Free) => 254,
-                Some(CellState::Occupied) => 0,
-                _ => 205,
-            });
-        }
-    }
-    out
-}
-
-/// The map_server YAML beside `image_file` (a file name relative to the YAML).
-pub fn encode_map_yaml(grid: &OccupancyGrid, image_file: &str, occupied_thresh: f64, free_thresh: f64) -> String {
-    let l = grid.limits();
-    format!(
-        "image: {image_file}\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n",
-        l.resolution_m, l.origin_x_m, l.origin_y_m
-    )
-}
 
 /// ASCII PLY with one float vertex per point.
 pub fn encode_ply(points: &[[f64; 3]]) -> String {
@@ -143,24 +115,6 @@ pub enum SessionError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nav::grid::MapLimits;
-
-    #[test]
-    fn pgm_rows_are_flipped_and_values_are_map_saver_ones() {
-        let mut g = OccupancyGrid::new(MapLimits::new(2, 2, 0.05, -1.0, 2.0), CellState::Unknown);
-        g.set(Cell::new(0, 0), CellState::Occupied);
-        g.set(Cell::new(1, 1), CellState::Free);
-        let pgm = encode_pgm(&g);
-        let header = b"P5\n# dpoom slam map\n2 2\n255\n";
-        assert_eq!(&pgm[..header.len()], header);
-        // top image row = map row 1: (unknown, free); bottom = row 0: (occupied, unknown)
-        assert_eq!(&pgm[header.len()..], &[205, 254, 0, 205]);
-        let y = encode_map_yaml(&g, "m.pgm", 0.65, 0.25);
-        assert!(
-            y.contains("origin: [-1, 2, 0.0]") && y.contains("resolution: 0.05"),
-            "{y}"
-        );
-    }
 
     #[test]
     fn ply_and_trajectory_and_session_round_trip() {

@@ -1,0 +1,423 @@
+//! `dpoom slam --sim WORLD`: SLAM graded against the simulator's ground truth.
+//!
+//! Entry point: [`run_slam_sim`]. It drives a seeded route through the world with the real
+//! [`Simulator`] (rendered depth, wheel ticks and gyro with the configured noise), feeds every
+//! sensor stream to a [`SlamSystem`] and grades the result ([`SimSlamReport`]):
+//! - ATE: RMSE of the per-frame positions after the best rigid 2D alignment (Horn/Kabsch) of the
+//!   estimate to the truth, with the raw odometry graded the same way for comparison;
+//! - RPE per meter: the RMSE of the relative translation error over every pair of frames 1 m of
+//!   travel apart (a drift rate, m/m);
+//! - map agreement: the rebuilt occupancy grid, moved into the world by the ATE alignment,
+//!   against [`World::rasterize`]: which share of mapped occupied cells lie within 0.1 m of a
+//!   true obstacle (a doubled wall shows as occupied cells off the walls) and which share of
+//!   mapped free cells are truly free;
+//! - per-frame time of `push_depth_frame` (the frame loop), and separately of the loop-closure
+//!   searches, which the robot runs on its second core.
+//!
+//! The route: goals are the free spots (0.5 m clearance) of the true map farthest from each
+//! other (farthest-point order from the start, seeded tie-breaks), visited in a cycle so the
+//! robot comes back through places it mapped before; each leg is planned with the global
+//! planner on the true map and followed by the path follower on the true pose (the controller
+//! is not what is under test). Deterministic for a seed. People are left out: the grade is
+//! about the map of the walls.
+
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::hw::sim::simulator::Simulator;
+use crate::hw::sim::world::World;
+use crate::hw::{DepthCamera, DriveBase, Imu, VelocityCommand};
+use crate::nav::distance::edt_cells;
+use crate::nav::follower::{follow, FollowerInput, FollowerState, FollowerStatus, MorpReport};
+use crate::nav::geom::{wrap_angle, Point2, Pose2};
+use crate::nav::grid::{CellState, OccupancyGrid};
+use crate::nav::planner::PlanningMap;
+use crate::nav::slam::{LoopCloser, SlamSystem, WheelGeometry};
+
+/// How a run went. Lengths in meters, times in milliseconds unless named otherwise.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SimSlamReport {
+    pub world: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    /// Ground-truth path length.
+    pub path_length_m: f64,
+    pub frames: usize,
+    pub keyframes: usize,
+    pub submaps: usize,
+    pub goals_reached: usize,
+    pub closures_accepted: usize,
+    pub closures_rejected: usize,
+    /// Absolute trajectory error (RMSE after rigid alignment) of SLAM and of raw odometry.
+    pub ate_rmse_m: f64,
+    pub ate_max_m: f64,
+    pub odometry_ate_rmse_m: f64,
+    /// Relative translation error per meter travelled (RMSE over 1 m pairs), m/m.
+    pub rpe_per_m: f64,
+    pub odometry_rpe_per_m: f64,
+    /// Largest yaw error after alignment, radians.
+    pub max_yaw_error_rad: f64,
+    pub map: MapAgreement,
+    pub frame_time_ms: TimeStats,
+    pub loop_search_time_ms: TimeStats,
+}
+
+/// The estimated map against the true one.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct MapAgreement {
+    pub occupied_cells: usize,
+    /// Share of mapped occupied cells within `tolerance_m` of a true obstacle.
+    pub occupied_near_truth: f64,
+    pub free_cells: usize,
+    /// Share of mapped free cells that are free in the true map.
+    pub free_truly_free: f64,
+    pub tolerance_m: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct TimeStats {
+    pub count: usize,
+    pub median_ms: f64,
+    pub p95_ms: f64,
+    pub max_ms: f64,
+    pub total_ms: f64,
+}
+
+impl TimeStats {
+    fn from_seconds(mut v: Vec<f64>) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] * 1e3;
+        Self {
+            count: v.len(),
+            median_ms: at(0.5),
+            p95_ms: at(0.95),
+            max_ms: at(1.0),
+            total_ms: v.iter().sum::<f64>() * 1e3,
+        }
+    }
+}
+
+/// Goals for a cyclic tour: `count` free spots, each the farthest from those already chosen.
+fn tour_goals(spots: &[Point2<f64>], start: Point2<f64>, count: usize) -> Vec<Point2<f64>> {
+    let mut chosen = vec![start];
+    let mut out = Vec::new();
+    for _ in 0..count {
+        let best = spots
+            .iter()
+            .map(|s| {
+                let d = chosen.iter().map(|c| (s - c).norm()).fold(f64::INFINITY, f64::min);
+                (d, *s)
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        match best {
+            Some((d, s)) if d > 1.0 => {
+                chosen.push(s);
+                out.push(s);
+            }
+            _ => break,
+        }
+    }
+    out
+}
+
+/// Rigid 2D alignment `truth ≈ T ∘ estimate` of paired positions (Kabsch; no scale).
+pub fn align_rigid(est: &[Point2<f64>], truth: &[Point2<f64>]) -> Pose2 {
+    let n = est.len().min(truth.len());
+    if n == 0 {
+        return Pose2::IDENTITY;
+    }
+    let mean = |p: &[Point2<f64>]| p[..n].iter().fold(nalgebra::Vector2::zeros(), |a, q| a + q.coords) / n as f64;
+    let (me, mt) = (mean(est), mean(truth));
+    let (mut sxx, mut sxy) = (0.0, 0.0);
+    for (e, t) in est[..n].iter().zip(&truth[..n]) {
+        let (a, b) = (e.coords - me, t.coords - mt);
+        sxx += a.x * b.x + a.y * b.y;
+        sxy += a.x * b.y - a.y * b.x;
+    }
+    let yaw = sxy.atan2(sxx);
+    let (s, c) = yaw.sin_cos();
+    let rot = nalgebra::Vector2::new(c * me.x - s * me.y, s * me.x + c * me.y);
+    let t = mt - rot;
+    Pose2::new(t.x, t.y, yaw)
+}
+
+/// (RMSE, max) of the aligned position error and the largest aligned yaw error.
+pub fn ate(est: &[Pose2], truth: &[Pose2]) -> (f64, f64, f64, Pose2) {
+    let pe: Vec<Point2<f64>> = est.iter().map(|p| p.position()).collect();
+    let pt: Vec<Point2<f64>> = truth.iter().map(|p| p.position()).collect();
+    let align = align_rigid(&pe, &pt);
+    let (mut s, mut mx, mut my) = (0.0, 0.0f64, 0.0f64);
+    for (e, t) in est.iter().zip(truth) {
+        let a = align.compose(e);
+        let d = a.distance_to(t);
+        s += d * d;
+        mx = mx.max(d);
+        my = my.max(wrap_angle(a.yaw_rad - t.yaw_rad).abs());
+    }
+    let n = est.len().min(truth.len()).max(1);
+    ((s / n as f64).sqrt(), mx, my, align)
+}
+
+/// RMSE of the relative translation error over pairs `step_m` of travel apart, per meter.
+pub fn rpe_per_m(est: &[Pose2], truth: &[Pose2], step_m: f64) -> f64 {
+    let n = est.len().min(truth.len());
+    let mut along = vec![0.0; n];
+    for k in 1..n {
+        along[k] = along[k - 1] + truth[k - 1].distance_to(&truth[k]);
+    }
+    let (mut s, mut count) = (0.0, 0usize);
+    let mut j = 0;
+    for i in 0..n {
+        while j < n && along[j] - along[i] < step_m {
+            j += 1;
+        }
+        if j >= n {
+            break;
+        }
+        let de = est[i].between(&est[j]);
+        let dt = truth[i].between(&truth[j]);
+        let e = (de.position() - dt.position()).norm() / (along[j] - along[i]);
+        s += e * e;
+        count += 1;
+    }
+    if count == 0 {
+        return 0.0;
+    }
+    (s / count as f64).sqrt()
+}
+
+/// Mapped cells against the true map, the estimate's frame moved into the world by `align`.
+pub fn map_agreement(map: &OccupancyGrid, truth: &OccupancyGrid, align: &Pose2, tolerance_m: f64) -> MapAgreement {
+    let tl = *truth.limits();
+    let sources: Vec<bool> = truth.cells().iter().map(|s| *s == CellState::Occupied).collect();
+    let dist_cells = edt_cells(&sources, tl.width, tl.height);
+    let ml = *map.limits();
+    let (mut occ, mut occ_ok, mut free, mut free_ok) = (0usize, 0usize, 0usize, 0usize);
+    for (i, s) in map.cells().iter().enumerate() {
+        if *s == CellState::Unknown {
+            continue;
+        }
+        let p = align.transform_point(ml.center_of(ml.cell_at_index(i)));
+        let truth_cell = tl.cell_of(p);
+        match s {
+            CellState::Occupied => {
+                occ += 1;
+                let near = truth_cell
+                    .and_then(|c| tl.index(c))
+                    .is_some_and(|k| dist_cells[k] * tl.resolution_m <= tolerance_m);
+                occ_ok += usize::from(near);
+            }
+            CellState::Free => {
+                free += 1;
+                let ok = truth_cell.and_then(|c| truth.get(c)) == Some(CellState::Free);
+                free_ok += usize::from(ok);
+            }
+            CellState::Unknown => {}
+        }
+    }
+    let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    MapAgreement {
+        occupied_cells: occ,
+        occupied_near_truth: share(occ_ok, occ),
+        free_cells: free,
+        free_truly_free: share(free_ok, free),
+        tolerance_m,
+    }
+}
+
+/// Drives the seeded tour in `world_spec` for `duration_s` simulated seconds with SLAM running
+/// on every frame, and grades it. `cfg.sim.seed` seeds the world, route and noise.
+pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<SimSlamReport> {
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 24.0 * 3600.0) {
+        bail!("--duration-s {duration_s} must be a positive number of seconds (at most a day)");
+    }
+    let seed = cfg.sim.seed;
+    let world: World = crate::app::worlds::load_world(world_spec, seed)?;
+    let scenario = crate::app::worlds::scenario_in(world, seed, 0)?;
+    let truth_map = scenario.world.rasterize(0.05, cfg.robot.height_m, cfg.robot.max_step_m);
+    let plan_grid = scenario.world.rasterize(0.1, cfg.robot.height_m, cfg.robot.max_step_m);
+    let spots = crate::app::worlds::free_spots(&plan_grid, 0.5);
+    let planning = PlanningMap::new(plan_grid, &cfg.planner);
+    let goals = tour_goals(&spots, scenario.start.position(), 4);
+    if goals.is_empty() {
+        bail!("world `{world_spec}` has no free spot 1 m from the start to drive to");
+    }
+    let mut sim = Simulator::new(cfg, scenario.clone()).context("starting the simulator")?;
+    let mut params = cfg.slam.clone();
+    params.inline_loop_closure = false;
+    let mut slam = SlamSystem::new(params.clone(), WheelGeometry::from_robot(&cfg.robot))?;
+    let mut closer = LoopCloser::new(params.loop_closure.clone(), params.matcher.clone());
+    let mut ws = crate::nav::astar::Workspace::new();
+    let mut follower = FollowerState::new();
+    let mut goal_index = 0usize;
+    let mut goals_reached = 0usize;
+    let mut path: Vec<Point2<f64>> = Vec::new();
+    let mut imu = Vec::new();
+    let (mut frame_s, mut loop_s) = (Vec::new(), Vec::new());
+    let (mut truth, mut odom) = (Vec::new(), Vec::new());
+    let mut path_length_m = 0.0;
+    let mut last_true = sim.true_pose();
+    let mut last_t = 0.0;
+    let mut failures = 0usize;
+    while sim.next_frame_time_s() <= duration_s {
+        sim.run_until(sim.next_frame_time_s())?;
+        let here = sim.true_pose();
+        path_length_m += last_true.distance_to(&here);
+        last_true = here;
+        // Sensors in time order: wheels and gyro up to the frame, then the frame.
+        imu.clear();
+        sim.poll_imu(&mut imu)?;
+        for s in &imu {
+            slam.push_imu(s);
+        }
+        if let Some(w) = sim.poll_wheels()? {
+            slam.push_wheels(&w)?;
+        }
+        let Some(frame) = sim.poll_frame()? else { continue };
+        let t0 = Instant::now();
+        slam.push_depth_frame(&frame)?;
+        frame_s.push(t0.elapsed().as_secs_f64());
+        truth.push(here);
+        odom.push(slam.odom_pose());
+        let jobs = slam.take_loop_jobs();
+        if !jobs.is_empty() {
+            let t0 = Instant::now();
+            let found: Vec<_> = jobs.iter().filter_map(|j| closer.search(j)).collect();
+            loop_s.push(t0.elapsed().as_secs_f64());
+            for c in found {
+                slam.accept_closure(c)?;
+            }
+        }
+        // The controller: plan a leg when there is none, follow it on the true pose.
+        if path.is_empty() {
+            let goal = goals[goal_index % goals.len()];
+            match planning.plan(here.position(), goal, &mut ws, None) {
+                Ok(p) => {
+                    path = p.waypoints;
+                    follower.reset();
+                }
+                Err(_) => {
+                    failures += 1;
+                    goal_index += 1;
+                    if failures > 4 * goals.len() {
+                        bail!("no goal of the tour in `{world_spec}` can be planned to");
+                    }
+                    sim.command(VelocityCommand::STOP)?;
+                    continue;
+                }
+            }
+        }
+        let input = FollowerInput {
+            dt_s: frame.stamp_s - last_t,
+            morp: MorpReport::default(),
+            map: None,
+        };
+        last_t = frame.stamp_s;
+        let out = follow(&mut follower, &here, &path, &input, &cfg.follower);
+        match out.status {
+            FollowerStatus::Arrived => {
+                goals_reached += 1;
+                goal_index += 1;
+                path.clear();
+            }
+            FollowerStatus::Strayed { .. } | FollowerStatus::Blocked { .. } | FollowerStatus::NoPath => {
+                path.clear();
+            }
+            FollowerStatus::Following | FollowerStatus::LocalPolicy { .. } => {}
+        }
+        sim.command(out.cmd)?;
+    }
+    slam.finish()?;
+    let est: Vec<Pose2> = slam.trajectory().into_iter().map(|(_, p)| p).collect();
+    if est.len() != truth.len() || est.is_empty() {
+        bail!(
+            "SLAM logged {} poses for {} frames; nothing to grade",
+            est.len(),
+            truth.len()
+        );
+    }
+    let (ate_rmse_m, ate_max_m, max_yaw_error_rad, align) = ate(&est, &truth);
+    let (odometry_ate_rmse_m, _, _, _) = ate(&odom, &truth);
+    let map = map_agreement(slam.occupancy_grid(), &truth_map, &align, 0.1);
+    let (closures_accepted, closures_rejected) = slam.closure_counts();
+    Ok(SimSlamReport {
+        world: world_spec.to_string(),
+        seed,
+        duration_s,
+        path_length_m,
+        frames: truth.len(),
+        keyframes: slam.keyframe_count(),
+        submaps: slam.submap_count(),
+        goals_reached,
+        closures_accepted,
+        closures_rejected,
+        ate_rmse_m,
+        ate_max_m,
+        odometry_ate_rmse_m,
+        rpe_per_m: rpe_per_m(&est, &truth, 1.0),
+        odometry_rpe_per_m: rpe_per_m(&odom, &truth, 1.0),
+        max_yaw_error_rad,
+        map,
+        frame_time_ms: TimeStats::from_seconds(frame_s),
+        loop_search_time_ms: TimeStats::from_seconds(loop_s),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rigid_alignment_recovers_a_known_transform() {
+        let t = Pose2::new(1.0, -2.0, 0.7);
+        let est: Vec<Point2<f64>> = (0..20)
+            .map(|k| Point2::new(k as f64 * 0.3, (k as f64 * 0.5).sin()))
+            .collect();
+        let truth: Vec<Point2<f64>> = est.iter().map(|p| t.transform_point(*p)).collect();
+        let a = align_rigid(&est, &truth);
+        assert!(
+            a.distance_to(&t) < 1e-9 && (a.yaw_rad - t.yaw_rad).abs() < 1e-9,
+            "{a:?}"
+        );
+    }
+
+    #[test]
+    fn ate_and_rpe_of_a_uniformly_drifting_track() {
+        // truth along x; the estimate stretched by 2 %: RPE is 0.02 m/m everywhere.
+        let truth: Vec<Pose2> = (0..200).map(|k| Pose2::new(k as f64 * 0.05, 0.0, 0.0)).collect();
+        let est: Vec<Pose2> = truth.iter().map(|p| Pose2::new(p.x_m * 1.02, 0.0, 0.0)).collect();
+        let r = rpe_per_m(&est, &truth, 1.0);
+        assert!((r - 0.02).abs() < 1e-9, "{r}");
+        let (rmse, max, yaw, _) = ate(&truth, &truth);
+        assert!(rmse < 1e-12 && max < 1e-12 && yaw < 1e-12);
+        let (rmse, _, _, _) = ate(&est, &truth);
+        assert!(rmse > 0.01 && rmse < 0.1, "{rmse}");
+    }
+
+    #[test]
+    fn map_agreement_counts_cells_off_the_walls() {
+        use crate::nav::grid::{Cell, MapLimits};
+        let lim = MapLimits::new(40, 40, 0.05, 0.0, 0.0);
+        let mut truth = OccupancyGrid::new(lim, CellState::Free);
+        for r in 0..40 {
+            truth.set(Cell::new(10, r), CellState::Occupied);
+        }
+        let mut map = OccupancyGrid::new(lim, CellState::Unknown);
+        for r in 0..40 {
+            map.set(Cell::new(10, r), CellState::Occupied); // on the wall
+            map.set(Cell::new(30, r), CellState::Occupied); // a doubled wall 1 m off
+            map.set(Cell::new(20, r), CellState::Free);
+        }
+        let a = map_agreement(&map, &truth, &Pose2::IDENTITY, 0.1);
+        assert_eq!(a.occupied_cells, 80);
+        assert!((a.occupied_near_truth - 0.5).abs() < 1e-12, "{a:?}");
+        assert_eq!(a.free_cells, 40);
+        assert!((a.free_truly_free - 1.0).abs() < 1e-12);
+    }
+}
