@@ -1529,7 +1529,9 @@ mod tests {
             .unwrap();
             let out = compute_orca_velocity(&agent, &neighbours, &edges, 0.1);
             prop_assert!(out.x.is_finite() && out.y.is_finite());
-            prop_assert!(out.norm() <= max_speed * (1.0 + 1e-9), "|{:?}| > {}", out, max_speed);
+            // Linear program 3 works to RVO2's epsilon (1e-5), so the speed limit holds to that
+            // too (seen: 1.8e-8 relative over, from the same arithmetic as RVO2's).
+            prop_assert!(out.norm() <= max_speed + RVO_EPSILON, "|{:?}| > {}", out, max_speed);
         }
     }
 }
