@@ -84,25 +84,14 @@ pub struct NavBenchReport {
 }
 
 /// Runs one episode with the named policy.
-pub fn run_one(
-    cfg: &Config,
-    policy: &str,
-    ep: &Episode,
-    platform_factor: f64,
-    full_frames: bool,
-) -> anyhow::Result<EpisodeResult> {
+pub fn run_one(cfg: &Config, policy: &str, ep: &Episode, params: &EpisodeParams) -> anyhow::Result<EpisodeResult> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
     let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
-    let params = EpisodeParams {
-        platform_factor,
-        full_frames,
-        ..EpisodeParams::default()
-    };
     match policy {
         "rb" => {
             let mut stack = Autonomy::new(&cfg)?;
-            Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), &params))
+            Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
         }
         other => anyhow::bail!("unknown policy `{other}` (known: rb)"),
     }
@@ -117,10 +106,14 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         );
     }
     let episodes = build_suite(&args.suite, args.seed, args.episodes, &args.data)?;
+    let params = EpisodeParams {
+        platform_factor: args.platform_factor,
+        full_frames: args.full_frames,
+        ..EpisodeParams::default()
+    };
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
-        let r = run_one(cfg, &args.policy, &ep, args.platform_factor, args.full_frames)
-            .with_context(|| format!("episode {}", ep.name))?;
+        let r = run_one(cfg, &args.policy, &ep, &params).with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
     Ok((aggregate(args, &results), results))

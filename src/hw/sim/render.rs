@@ -454,6 +454,17 @@ impl DepthRenderer {
         &self.noise
     }
 
+    /// Starts a frame: draws its one `u64` seed from `rng` and gives `out` the camera's size (an
+    /// invalid image when it differs). `None` when the camera has no pixels.
+    fn begin_frame(&self, rng: &mut impl Rng, out: &mut DepthImage) -> Option<u64> {
+        let frame_seed: u64 = rng.random();
+        let (w, h) = (self.cols.len(), self.rows_b.len());
+        if out.width() != w || out.height() != h {
+            *out = DepthImage::new_invalid(w, h);
+        }
+        (w > 0 && h > 0).then_some(frame_seed)
+    }
+
     /// Renders z-depth (along the optical axis, meters; 0 = invalid) seen from the base pose
     /// `world_from_base`. `out` is resized to the camera's resolution when it differs. Draws
     /// exactly one `u64` from `rng`.
@@ -465,14 +476,10 @@ impl DepthRenderer {
         rng: &mut impl Rng,
         out: &mut DepthImage,
     ) {
-        let frame_seed: u64 = rng.random();
-        let (w, h) = (self.cols.len(), self.rows_b.len());
-        if out.width() != w || out.height() != h {
-            *out = DepthImage::new_invalid(w, h);
-        }
-        if w == 0 || h == 0 {
+        let Some(frame_seed) = self.begin_frame(rng, out) else {
             return;
-        }
+        };
+        let (w, h) = (self.cols.len(), self.rows_b.len());
         self.render_clean(world, people, world_from_base);
         // transpose column-major clean depth into row-major, 16 columns (one cache line of
         // output) at a time
@@ -939,14 +946,10 @@ impl DepthRenderer {
         pixels: &[u32],
         out: &mut DepthImage,
     ) {
-        let frame_seed: u64 = rng.random();
-        let (w, h) = (self.cols.len(), self.rows_b.len());
-        if out.width() != w || out.height() != h {
-            *out = DepthImage::new_invalid(w, h);
-        }
-        if w == 0 || h == 0 {
+        let Some(frame_seed) = self.begin_frame(rng, out) else {
             return;
-        }
+        };
+        let (w, h) = (self.cols.len(), self.rows_b.len());
         let g = self.frame_geom(world, people, world_from_base);
         let data = out.data_m_mut();
         let px = PixelNoise::new(&self.noise);
