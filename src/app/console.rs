@@ -23,7 +23,7 @@ use crate::app::backend::{run_sim_backend, BackendOutputs, SensorMsg, Shared, Si
 use crate::app::rates::RateMeter;
 use crate::app::run::RunArgs;
 use crate::app::telemetry::{Blocker, Command, DepthThumbnail, LogLevel, LogLine, SlamMode, Telemetry};
-use crate::app::worlds::load_scenario_with_people;
+use crate::app::worlds::{load_scenario_with_people, true_map};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::{DepthFrame, VelocityCommand};
@@ -34,14 +34,17 @@ pub fn run_console_on_sim(args: &RunArgs, cfg: Config) -> anyhow::Result<()> {
     let scenario = load_scenario_with_people(&cfg.sim.world, cfg.sim.seed, cfg.sim.people_count)
         .with_context(|| format!("loading world `{}`", cfg.sim.world))?;
     // Until SLAM provides one, the console shows the world's true map, labelled as such.
-    let map = Arc::new(scenario.world.rasterize(0.05, cfg.robot.height_m, cfg.robot.max_step_m));
+    let map = Arc::new(true_map(&scenario.world, &cfg.robot));
+    // The distance field and costs of a building map take a while: build them here, before the
+    // tasks start, not on the control loop.
+    let planning = PlanningMap::new((*map).clone(), &cfg.planner);
     let sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting tokio")?;
-    rt.block_on(console_main(args.clone(), cfg, sim, map))
+    rt.block_on(console_main(args.clone(), cfg, sim, map, planning))
 }
 
 /// Channels between the tasks, created once.
@@ -56,7 +59,13 @@ struct Wiring {
     fault_rx: watch::Receiver<Option<String>>,
 }
 
-async fn console_main(args: RunArgs, cfg: Config, sim: Simulator, map: Arc<OccupancyGrid>) -> anyhow::Result<()> {
+async fn console_main(
+    args: RunArgs,
+    cfg: Config,
+    sim: Simulator,
+    map: Arc<OccupancyGrid>,
+    planning: PlanningMap,
+) -> anyhow::Result<()> {
     let shared = Arc::new(Shared::default());
     let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
         stamp_s: f64::NEG_INFINITY,
@@ -92,7 +101,7 @@ async fn console_main(args: RunArgs, cfg: Config, sim: Simulator, map: Arc<Occup
         op_rx,
         fault_rx,
     };
-    let control = tokio::spawn(control_task(cfg.clone(), wiring, map));
+    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
         config: cfg.console.clone(),
         color: crate::app::ui::theme::ColorMode::from_env(args.color),
@@ -145,10 +154,15 @@ fn describe_end(task: &str, r: anyhow::Result<()>) -> String {
 }
 
 /// MORP, the policy and the telemetry snapshot, on every frame.
-async fn control_task(cfg: Config, mut w: Wiring, map: Arc<OccupancyGrid>) -> anyhow::Result<()> {
+async fn control_task(
+    cfg: Config,
+    mut w: Wiring,
+    map: Arc<OccupancyGrid>,
+    planning: PlanningMap,
+) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg)?;
     // The world's true map stands for a saved map until localization runs in the loop.
-    autonomy.set_planning_map(Some(PlanningMap::new((*map).clone(), &cfg.planner)));
+    autonomy.set_planning_map(Some(planning));
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
@@ -242,7 +256,7 @@ fn snapshot(
     t.distance_remaining_m = autonomy.goal().map(|g| g.distance_to(&truth.pose));
     t.eta_s = t.distance_remaining_m.map(|d| d / cfg.robot.max_linear_mps.max(1e-3));
     t.map = Some(map.clone());
-    t.map_revision = 1;
+    t.map_revision = map.revision();
     t.lanes = decision.lanes.clone();
     t.max_step_mm = autonomy.max_step_mm();
     t.depth = Some(Arc::new(thumbnail(frame, 80, 30, cfg.camera.max_range_m as f32)));

@@ -115,7 +115,7 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
     let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0)).or(scenario.goal);
     // The world's true map stands for a saved map until localization runs in the loop (the
     // console does the same).
-    let map = scenario.world.rasterize(0.05, cfg.robot.height_m, cfg.robot.max_step_m);
+    let map = crate::app::worlds::true_map(&scenario.world, &cfg.robot);
     let mut sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
     let mut controller = Autonomy::new(&cfg).context("building the control stack")?;
     controller.set_planning_map(Some(PlanningMap::new(map, &cfg.planner)));

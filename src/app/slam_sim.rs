@@ -240,7 +240,7 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
     let seed = cfg.sim.seed;
     let world: World = crate::app::worlds::load_world(world_spec, seed)?;
     let scenario = crate::app::worlds::scenario_in(world, seed, 0)?;
-    let truth_map = scenario.world.rasterize(0.05, cfg.robot.height_m, cfg.robot.max_step_m);
+    let truth_map = crate::app::worlds::true_map(&scenario.world, &cfg.robot);
     let plan_grid = scenario.world.rasterize(0.1, cfg.robot.height_m, cfg.robot.max_step_m);
     let spots = crate::app::worlds::free_spots(&plan_grid, 0.5);
     let planning = PlanningMap::new(plan_grid, &cfg.planner);

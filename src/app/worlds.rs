@@ -6,6 +6,7 @@ use anyhow::{bail, Context};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::config::RobotConfig;
 use crate::hw::sim::crowd::PersonSpec;
 use crate::hw::sim::simulator::Scenario;
 use crate::hw::sim::world::World;
@@ -53,6 +54,16 @@ pub fn load_world(spec: &str, seed: u64) -> anyhow::Result<World> {
         _ => bail!("unknown world `{spec}`: use building, room, empty, a map_server .yaml or a Gazebo .world file"),
     };
     Ok(world)
+}
+
+/// Resolution of [`true_map`], meters.
+pub const TRUE_MAP_RESOLUTION_M: f64 = 0.05;
+
+/// What this robot would hit in `world` (walls, furniture, hazards above its step limit), as a
+/// grid: the map the console shows and the planner plans on until SLAM and localization provide
+/// one.
+pub fn true_map(world: &World, robot: &RobotConfig) -> OccupancyGrid {
+    world.rasterize(TRUE_MAP_RESOLUTION_M, robot.height_m, robot.max_step_m)
 }
 
 /// Places the robot and `people` walkers at free spots of `world`, seeded.
