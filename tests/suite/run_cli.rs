@@ -42,7 +42,10 @@ fn the_same_seed_reproduces_a_run_bit_for_bit() {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         (v["final_pose"].clone(), v["distance_m"].clone())
     };
-    assert_eq!(run(), run());
+    let first = run();
+    // a robot standing still would reproduce trivially
+    assert!(first.1.as_f64().unwrap() > 0.1, "the robot did not move: {first:?}");
+    assert_eq!(first, run());
 }
 
 #[test]
