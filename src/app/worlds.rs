@@ -70,7 +70,11 @@ pub fn true_map(world: &World, robot: &RobotConfig) -> OccupancyGrid {
 pub fn scenario_in(world: World, seed: u64, people: usize) -> anyhow::Result<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5CE7);
     let grid = world.rasterize(0.1, 0.4, 0.02);
-    let spots = free_spots(&grid, 0.5);
+    // Only spots the robot can drive between: a room whose one doorway carries a sill it cannot
+    // climb, or a corner walled off by furniture, would otherwise give a goal the planner
+    // rightly reports unreachable. Everything is placed in the connected region holding the
+    // most spots.
+    let spots = largest_connected(&grid, free_spots(&grid, 0.5), SCENARIO_PASSAGE_CLEARANCE_M);
     if spots.is_empty() {
         bail!(
             "world `{}` has no free floor with 0.5 m clearance to start in",
@@ -112,6 +116,67 @@ pub fn scenario_in(world: World, seed: u64, people: usize) -> anyhow::Result<Sce
     })
 }
 
+/// Clearance a passage needs for scenario placement to count it as drivable, meters: DPoom's
+/// circumscribed radius (0.235 m, the planner's inflation) plus most of a cell of this coarse
+/// grid, so a passage counted here is also open on the planner's finer map.
+const SCENARIO_PASSAGE_CLEARANCE_M: f64 = 0.3;
+
+/// The `spots` lying in the one region of `grid` (8-connected cells with at least
+/// `clearance_m` to anything not free) that holds the most of them; the earliest such region on
+/// a tie, so the choice is deterministic.
+pub fn largest_connected(grid: &OccupancyGrid, spots: Vec<Point2<f64>>, clearance_m: f64) -> Vec<Point2<f64>> {
+    let lim = *grid.limits();
+    let (w, h) = (lim.width, lim.height);
+    let blocked: Vec<bool> = grid.cells().iter().map(|&c| c != CellState::Free).collect();
+    let dist = crate::nav::distance::edt_cells(&blocked, w, h);
+    let min_cells = clearance_m / lim.resolution_m;
+    // Label the regions by flood fill; label 0 = not passable or not yet visited.
+    let mut label = vec![0u32; w * h];
+    let mut next = 0u32;
+    let mut stack = Vec::new();
+    let spot_cells: Vec<Option<usize>> = spots
+        .iter()
+        .map(|&p| lim.cell_of(p).and_then(|c| lim.index(c)))
+        .collect();
+    for &start in spot_cells.iter().flatten() {
+        if label[start] != 0 || dist[start] < min_cells {
+            continue;
+        }
+        next += 1;
+        label[start] = next;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            let (col, row) = ((i % w) as isize, (i / w) as isize);
+            for (dc, dr) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                let (c, r) = (col + dc, row + dr);
+                if c < 0 || r < 0 || c >= w as isize || r >= h as isize {
+                    continue;
+                }
+                let j = r as usize * w + c as usize;
+                if label[j] == 0 && dist[j] >= min_cells {
+                    label[j] = next;
+                    stack.push(j);
+                }
+            }
+        }
+    }
+    let mut counts = vec![0usize; next as usize + 1];
+    for &i in spot_cells.iter().flatten() {
+        counts[label[i] as usize] += 1;
+    }
+    counts[0] = 0;
+    let best = (1..counts.len()).fold(0, |b, l| if counts[l] > counts[b] { l } else { b });
+    if best == 0 {
+        return Vec::new();
+    }
+    spots
+        .into_iter()
+        .zip(spot_cells)
+        .filter(|(_, i)| i.is_some_and(|i| label[i] as usize == best))
+        .map(|(p, _)| p)
+        .collect()
+}
+
 /// Centres of free cells whose whole neighbourhood of `clearance_m` is free.
 pub fn free_spots(grid: &OccupancyGrid, clearance_m: f64) -> Vec<Point2<f64>> {
     let lim = *grid.limits();
@@ -133,4 +198,64 @@ pub fn free_spots(grid: &OccupancyGrid, clearance_m: f64) -> Vec<Point2<f64>> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nav::grid::{Cell, MapLimits};
+
+    /// Two free rooms, 3 m and 2 m wide, split by a wall with a gap of `gap_cells` (0.1 m each).
+    fn two_rooms(gap_cells: usize) -> OccupancyGrid {
+        let lim = MapLimits::new(62, 32, 0.1, 0.0, 0.0);
+        let mut g = OccupancyGrid::new(lim, CellState::Free);
+        for row in 0..32 {
+            for col in 0..62 {
+                let border = row == 0 || row == 31 || col == 0 || col == 61;
+                let wall = col == 36 && !(16 - gap_cells / 2..16 - gap_cells / 2 + gap_cells).contains(&row);
+                if border || wall {
+                    g.set(Cell::new(col, row), CellState::Occupied);
+                }
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn placement_keeps_to_the_region_a_robot_can_reach() {
+        // A 0.4 m gap: too narrow for DPoom's 0.235 m radius, so only the bigger room counts.
+        let g = two_rooms(4);
+        let spots = free_spots(&g, 0.5);
+        assert!(spots.iter().any(|p| p.x > 3.7), "the small room has spots of its own");
+        let kept = largest_connected(&g, spots.clone(), SCENARIO_PASSAGE_CLEARANCE_M);
+        assert!(!kept.is_empty());
+        assert!(kept.iter().all(|p| p.x < 3.6), "a spot beyond the narrow gap was kept");
+        assert_eq!(kept.len(), spots.iter().filter(|p| p.x < 3.6).count());
+        // A 1.0 m doorway joins the rooms: every spot is kept.
+        let g = two_rooms(10);
+        let spots = free_spots(&g, 0.5);
+        assert_eq!(
+            largest_connected(&g, spots.clone(), SCENARIO_PASSAGE_CLEARANCE_M),
+            spots
+        );
+    }
+
+    #[test]
+    fn default_building_goal_is_plannable_for_several_seeds() {
+        let robot = RobotConfig::default();
+        let params = crate::nav::planner::PlannerParams::default();
+        for seed in 1..=4 {
+            let sc = load_scenario("building", seed).expect("scenario");
+            let map = crate::nav::planner::PlanningMap::new(true_map(&sc.world, &robot), &params);
+            let goal = sc.goal.expect("goal");
+            let mut ws = crate::nav::astar::Workspace::new();
+            let path = map.plan(
+                Point2::new(sc.start.x_m, sc.start.y_m),
+                Point2::new(goal.x_m, goal.y_m),
+                &mut ws,
+                None,
+            );
+            assert!(path.is_ok(), "seed {seed}: {:?}", path.err());
+        }
+    }
 }
