@@ -52,7 +52,7 @@ fn benches(c: &mut Criterion) {
         b.iter(|| scanner.scan(black_box(&img), &mut out).unwrap())
     });
 
-    let mut dense = DenseScanner::new(&intr, &mount, &params).unwrap();
+    let dense = DenseScanner::new(&intr, &mount, &params).unwrap();
     let mut cols = Vec::new();
     c.bench_function("morp_dense_848x480", |b| {
         b.iter(|| dense.scan(black_box(&img), &mut cols).unwrap())

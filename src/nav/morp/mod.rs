@@ -669,7 +669,6 @@ pub struct DenseScanner {
     rows: Vec<RowRay>,
     /// Lateral ray component per column.
     col_dy: Vec<f64>,
-    states: Vec<LaneState>,
 }
 
 impl DenseScanner {
@@ -683,34 +682,30 @@ impl DenseScanner {
             test: Test::new(params),
             rows,
             col_dy,
-            states: vec![LaneState::new(None); intr.width],
         })
     }
 
     /// Scans one frame; `out[u]` is column u's dead-end (`out` is resized to the width).
-    pub fn scan(&mut self, depth: &DepthImage, out: &mut Vec<DeadEnd>) -> Result<(), MorpError> {
+    pub fn scan(&self, depth: &DepthImage, out: &mut Vec<DeadEnd>) -> Result<(), MorpError> {
         check_size(depth, &self.intr)?;
         let data = depth.data_m();
         let w = self.intr.width;
         let o = self.mount.origin_in_base();
         let t = self.test;
-        for s in self.states.iter_mut() {
-            *s = LaneState::new(None);
-        }
-        let mut active = w;
-        // Row by row (memory order) with one state per column.
-        for rr in &self.rows {
-            let base = rr.row as usize * w;
-            let row_px = &data[base..base + w];
-            for (u, st) in self.states.iter_mut().enumerate() {
-                if st.done.is_some() {
-                    continue;
-                }
-                let d = row_px[u] as f64;
+        out.clear();
+        out.reserve(w);
+        // Column by column, near to far, so each column's state lives in registers and a column
+        // stops reading the moment its dead-end is found. The strided reads are cheap: one
+        // column's rows (a few hundred cache lines) stay in L1 and serve the next 15 columns.
+        for u in 0..w {
+            let dy = self.col_dy[u];
+            let mut st = LaneState::new(None);
+            for rr in &self.rows {
+                let d = data[rr.row as usize * w + u] as f64;
                 if d.is_finite() && d > 0.0 && d >= t.min_depth_m {
                     let p = Pt {
                         r: o[0] + rr.dx * d,
-                        y: o[1] + self.col_dy[u] * d,
+                        y: o[1] + dy * d,
                         z: o[2] + rr.dz * d,
                         row: rr.row,
                     };
@@ -719,15 +714,11 @@ impl DenseScanner {
                     st.push_invalid(&t, rr.expected_r, rr.row);
                 }
                 if st.done.is_some() {
-                    active -= 1;
+                    break;
                 }
             }
-            if active == 0 {
-                break;
-            }
+            out.push(st.finish());
         }
-        out.clear();
-        out.extend(self.states.iter_mut().map(|s| s.finish()));
         Ok(())
     }
 }

@@ -227,7 +227,7 @@ fn dense_mode_agrees_with_the_box_geometry() {
     // The box spans 0.35 m at 2 m: about 0.35 / 2 * fx = 80 columns.
     assert!((70..=90).contains(&blocked), "{blocked}");
     // A reused scanner gives the same answer.
-    let mut scanner = DenseScanner::new(&intr, &mount, &MorpParams::default()).unwrap();
+    let scanner = DenseScanner::new(&intr, &mount, &MorpParams::default()).unwrap();
     let mut again = Vec::new();
     scanner.scan(&img, &mut again).unwrap();
     scanner.scan(&img, &mut again).unwrap();
