@@ -69,16 +69,17 @@ pub fn load_depth_png(path: &Path, depth_scale_m: f64) -> anyhow::Result<DepthIm
     if !(depth_scale_m.is_finite() && depth_scale_m > 0.0) {
         bail!("--depth-scale {depth_scale_m} must be a positive number");
     }
-    let img = image::open(path).with_context(|| format!("cannot read depth image {}", path.display()))?;
-    let image::DynamicImage::ImageLuma16(gray) = img else {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read depth image {}", path.display()))?;
+    let img = crate::nav::raster::decode(&bytes, &path.display().to_string())?;
+    if !img.is_gray16() {
         bail!(
-            "depth image {} is {:?}, expected 16-bit single-channel (L16)",
+            "depth image {} has {} channel(s) of {} bits, expected 16-bit single-channel (L16)",
             path.display(),
-            img.color()
+            img.channels,
+            if img.max_value == u16::MAX { 16 } else { 8 }
         );
-    };
-    let (w, h) = gray.dimensions();
-    DepthImage::from_u16(w as usize, h as usize, gray.as_raw(), depth_scale_m as f32)
+    }
+    DepthImage::from_u16(img.width, img.height, &img.samples, depth_scale_m as f32)
         .with_context(|| format!("depth image {}", path.display()))
 }
 

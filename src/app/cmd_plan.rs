@@ -267,7 +267,7 @@ pub fn render_png(
     let scale = (600 / w.max(h)).clamp(1, 16);
     let gap = 8usize;
     let (pw, ph) = (w * scale, h * scale);
-    let mut img = image::RgbImage::from_pixel((2 * pw + gap) as u32, ph as u32, image::Rgb([255, 255, 255]));
+    let mut img = Canvas::new(2 * pw + gap, ph, [255, 255, 255]);
     let field = map.field().values_m();
     for (panel, plan, colour) in [(0usize, plain, [30u8, 90, 230]), (1, modified, [220, 30, 30])] {
         let x0 = panel * (pw + gap);
@@ -285,11 +285,7 @@ pub fn render_png(
                 };
                 for dy in 0..scale {
                     for dx in 0..scale {
-                        img.put_pixel(
-                            (x0 + col * scale + dx) as u32,
-                            ((h - 1 - row) * scale + dy) as u32,
-                            image::Rgb(px),
-                        );
+                        img.put(x0 + col * scale + dx, (h - 1 - row) * scale + dy, px);
                     }
                 }
             }
@@ -316,19 +312,40 @@ pub fn render_png(
             dot(&mut img, x, y, 3i64.max(scale as i64 / 2), col, x0, pw);
         }
     }
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Png)
-        .context("cannot encode PNG")?;
-    Ok(out.into_inner())
+    crate::nav::raster::encode_png(img.width, img.height, 3, &img.rgb).context("cannot encode PNG")
 }
 
-fn dot(img: &mut image::RgbImage, x: f64, y: f64, r: i64, colour: [u8; 3], x0: usize, pw: usize) {
+/// An RGB picture being drawn, top row first.
+struct Canvas {
+    width: usize,
+    height: usize,
+    rgb: Vec<u8>,
+}
+
+impl Canvas {
+    fn new(width: usize, height: usize, fill: [u8; 3]) -> Self {
+        Self {
+            width,
+            height,
+            rgb: fill.repeat(width * height),
+        }
+    }
+
+    fn put(&mut self, x: usize, y: usize, colour: [u8; 3]) {
+        if x < self.width && y < self.height {
+            let i = 3 * (y * self.width + x);
+            self.rgb[i..i + 3].copy_from_slice(&colour);
+        }
+    }
+}
+
+fn dot(img: &mut Canvas, x: f64, y: f64, r: i64, colour: [u8; 3], x0: usize, pw: usize) {
     let (cx, cy) = (x.floor() as i64, y.floor() as i64);
     for dy in -r..=r {
         for dx in -r..=r {
             let (px, py) = (cx + dx, cy + dy);
-            if px >= x0 as i64 && px < (x0 + pw) as i64 && py >= 0 && py < img.height() as i64 {
-                img.put_pixel(px as u32, py as u32, image::Rgb(colour));
+            if px >= x0 as i64 && px < (x0 + pw) as i64 && py >= 0 {
+                img.put(px as usize, py as usize, colour);
             }
         }
     }

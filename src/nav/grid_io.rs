@@ -24,6 +24,7 @@ use thiserror::Error;
 use yaml_rust2::{Yaml, YamlLoader};
 
 use super::grid::{CellState, MapLimits, OccupancyGrid};
+use super::raster::{self, Raster};
 
 /// Why a map file could not be understood. `origin` is the file the bytes came from.
 #[derive(Debug, Error, PartialEq)]
@@ -245,57 +246,37 @@ fn classify(value: f64, meta: &MapServerMeta) -> CellState {
 
 /// Decodes a map image (PGM or PNG, detected from its bytes) with the YAML's settings.
 pub fn decode_map_image(bytes: &[u8], meta: &MapServerMeta, origin: &str) -> Result<OccupancyGrid, MapError> {
-    let format = image::guess_format(bytes).map_err(|e| MapError::Image {
-        origin: origin.into(),
-        message: format!("unrecognised image format ({e})"),
-    })?;
-    decode_with(bytes, format, meta, origin)
+    grid_from_raster(raster::decode(bytes, origin), meta, origin)
 }
 
 /// Decodes a PGM (P2 or P5) map image.
 pub fn decode_pgm(bytes: &[u8], meta: &MapServerMeta, origin: &str) -> Result<OccupancyGrid, MapError> {
-    decode_with(bytes, image::ImageFormat::Pnm, meta, origin)
+    grid_from_raster(raster::decode_pgm(bytes, origin), meta, origin)
 }
 
 /// Decodes a PNG map image.
 pub fn decode_png(bytes: &[u8], meta: &MapServerMeta, origin: &str) -> Result<OccupancyGrid, MapError> {
-    decode_with(bytes, image::ImageFormat::Png, meta, origin)
+    grid_from_raster(raster::decode_png(bytes, origin), meta, origin)
 }
 
-fn decode_with(
-    bytes: &[u8],
-    format: image::ImageFormat,
+/// Classifies every pixel (gray, or the mean of R, G and B, on a 0..=255 scale) with the
+/// YAML's thresholds; image row 0 is the top, grid row 0 the bottom.
+fn grid_from_raster(
+    img: Result<Raster, raster::RasterError>,
     meta: &MapServerMeta,
     origin: &str,
 ) -> Result<OccupancyGrid, MapError> {
-    let img = image::load_from_memory_with_format(bytes, format).map_err(|e| MapError::Image {
+    let img = img.map_err(|e| MapError::Image {
         origin: origin.into(),
         message: e.to_string(),
     })?;
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    if w == 0 || h == 0 {
-        return Err(MapError::Image {
-            origin: origin.into(),
-            message: format!("empty image ({w} x {h})"),
-        });
-    }
+    let (w, h) = (img.width, img.height);
     let limits = MapLimits::new(w, h, meta.resolution_m, meta.origin_x_m, meta.origin_y_m);
     let mut cells = vec![CellState::Unknown; w * h];
-    let channels = img.color().channel_count();
-    let put = |cells: &mut [CellState], x: usize, y: usize, state: CellState| {
-        cells[(h - 1 - y) * w + x] = state;
-    };
-    if channels <= 2 {
-        let gray = img.to_luma8();
-        for (x, y, px) in gray.enumerate_pixels() {
-            put(&mut cells, x as usize, y as usize, classify(px.0[0] as f64, meta));
-        }
-    } else {
-        let rgb = img.to_rgb8();
-        for (x, y, px) in rgb.enumerate_pixels() {
-            let [r, g, b] = px.0;
-            let avg = (r as f64 + g as f64 + b as f64) / 3.0;
-            put(&mut cells, x as usize, y as usize, classify(avg, meta));
+    for y in 0..h {
+        let row = &mut cells[(h - 1 - y) * w..(h - y) * w];
+        for (x, cell) in row.iter_mut().enumerate() {
+            *cell = classify(img.gray_255(x, y), meta);
         }
     }
     // Length matches by construction.
@@ -314,13 +295,15 @@ pub fn pixel_of(state: CellState) -> u8 {
     }
 }
 
-fn to_gray_image(grid: &OccupancyGrid) -> image::GrayImage {
+/// The grid's pixels from the top image row down, in `map_saver`'s trinary convention.
+fn gray_pixels(grid: &OccupancyGrid) -> Vec<u8> {
     let (w, h) = (grid.width(), grid.height());
     let cells = grid.cells();
-    image::GrayImage::from_fn(w as u32, h as u32, |x, y| {
-        let row = h - 1 - y as usize;
-        image::Luma([pixel_of(cells[row * w + x as usize])])
-    })
+    let mut out = Vec::with_capacity(w * h);
+    for row in (0..h).rev() {
+        out.extend(cells[row * w..(row + 1) * w].iter().map(|s| pixel_of(*s)));
+    }
+    out
 }
 
 /// Encodes a grid as a binary PGM (P5) in `map_saver`'s trinary convention.
@@ -331,24 +314,16 @@ pub fn encode_pgm(grid: &OccupancyGrid) -> Vec<u8> {
         grid.resolution_m()
     )
     .into_bytes();
-    out.reserve(w * h);
-    let cells = grid.cells();
-    for row in (0..h).rev() {
-        out.extend(cells[row * w..(row + 1) * w].iter().map(|s| pixel_of(*s)));
-    }
+    out.extend(gray_pixels(grid));
     out
 }
 
 /// Encodes a grid as an 8-bit grayscale PNG in `map_saver`'s trinary convention.
 pub fn encode_png(grid: &OccupancyGrid) -> Result<Vec<u8>, MapError> {
-    let mut out = std::io::Cursor::new(Vec::new());
-    to_gray_image(grid)
-        .write_to(&mut out, image::ImageFormat::Png)
-        .map_err(|e| MapError::Image {
-            origin: "<encoder>".into(),
-            message: e.to_string(),
-        })?;
-    Ok(out.into_inner())
+    raster::encode_png(grid.width(), grid.height(), 1, &gray_pixels(grid)).map_err(|e| MapError::Image {
+        origin: "<encoder>".into(),
+        message: e.to_string(),
+    })
 }
 
 /// The YAML that makes `map_server` load an image written by [`encode_pgm`]/[`encode_png`].

@@ -15,4 +15,5 @@ pub mod morp;
 pub mod orca;
 pub mod planner;
 pub mod policy;
+pub mod raster;
 pub mod slam;

@@ -35,8 +35,8 @@ fn write_png(path: &Path) {
             }
         }
     }
-    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(W, H, raw).unwrap();
-    img.save(path).unwrap();
+    let png = dpoom::nav::raster::encode_png_gray16(W as usize, H as usize, &raw).unwrap();
+    std::fs::write(path, png).unwrap();
 }
 
 fn args(path: &Path, json: bool) -> MorpArgs {
@@ -89,7 +89,7 @@ fn errors_name_the_file() {
     let e = run_to(&args(&missing, true), &Config::default(), &mut Vec::new()).unwrap_err();
     assert!(format!("{e:#}").contains("nope.png"), "{e:#}");
     let rgb = dir.path().join("rgb.png");
-    image::RgbImage::new(4, 4).save(&rgb).unwrap();
+    std::fs::write(&rgb, dpoom::nav::raster::encode_png(4, 4, 3, &[0; 48]).unwrap()).unwrap();
     let e = run_to(&args(&rgb, true), &Config::default(), &mut Vec::new()).unwrap_err();
     assert!(
         format!("{e:#}").contains("rgb.png") && format!("{e:#}").contains("16-bit"),

@@ -89,11 +89,11 @@ fn map_server_world_query_with_png() {
     assert!(crosses, "{:?}", plan.waypoints);
     // Euclidean lower bound and a sane upper bound.
     assert!(r.length > 1.2 && r.length < 3.0, "{}", r.length);
-    let img = image::open(&png).unwrap();
+    let img = dpoom::nav::raster::decode(&std::fs::read(&png).unwrap(), "plan picture").unwrap();
     let scale = 600 / 40;
     assert_eq!(
-        (img.width(), img.height()),
-        (2 * 40 * scale as u32 + 8, 30 * scale as u32)
+        (img.width, img.height, img.channels),
+        (2 * 40 * scale + 8, 30 * scale, 3)
     );
     run(&a, &Config::default()).unwrap();
 }
