@@ -383,6 +383,8 @@ pub struct DepthRenderer {
     clean: Vec<f32>,
     /// Inverse clean depth (0 = no return), for the discontinuity test.
     inv: Vec<f32>,
+    /// One row's stereo-shadow mask (scratch of the noise pass).
+    row_hidden: Vec<bool>,
     gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
@@ -437,6 +439,7 @@ impl DepthRenderer {
             clean_t: vec![0.0; w * h],
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
+            row_hidden: Vec::with_capacity(w),
             gauss: GaussTable::new(),
             wall_cache: None,
         }
@@ -986,6 +989,9 @@ impl DepthRenderer {
             self.inv.clear();
             self.inv
                 .extend(clean.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }));
+        } else {
+            // Not read, but the row slices below need it sized.
+            self.inv.resize(w * h, 0.0);
         }
         let inv = &self.inv;
         let fb = (self.intr.fx * n.stereo_baseline_m) as f32;
@@ -993,40 +999,48 @@ impl DepthRenderer {
         let edge_thr = prob_threshold(n.edge_dropout);
         let px = PixelNoise::new(n);
         let gauss = &self.gauss;
+        let hidden = &mut self.row_hidden;
+        hidden.clear();
+        hidden.resize(w, false);
+        // Written without data-dependent branches: a random 50% edge test and the shadow's
+        // hidden/visible pattern are unpredictable, and mispredictions were most of this pass.
         for v in 0..h {
             let row = v * w;
-            let mut min_xr = f32::INFINITY;
-            for u in (0..w).rev() {
-                let i = row + u;
-                let z = clean[i];
-                if z <= 0.0 {
-                    data[i] = 0.0;
-                    continue;
-                }
-                // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see
-                // a point if a nearer point to its right maps onto the same right-image column.
-                if shadow {
-                    let xr = u as f32 - fb * inv[i];
-                    let hidden = min_xr < xr - 0.25;
+            let (zrow, irow) = (&clean[row..row + w], &inv[row..row + w]);
+            // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see a
+            // point if a nearer point to its right maps onto the same right-image column. A
+            // running minimum from the right; pixels without a return do not take part.
+            if shadow {
+                let mut min_xr = f32::INFINITY;
+                for u in (0..w).rev() {
+                    let xr = if zrow[u] > 0.0 {
+                        u as f32 - fb * irow[u]
+                    } else {
+                        f32::INFINITY
+                    };
+                    hidden[u] = min_xr < xr - 0.25;
                     min_xr = min_xr.min(xr);
-                    if hidden {
-                        data[i] = 0.0;
-                        continue;
-                    }
                 }
-                let hsh = pixel_hash(frame_seed, i as u64);
-                if edges && (hsh & 0xFFFF) < edge_thr {
-                    let wi = inv[i];
-                    let lim = thr * wi;
-                    let jump = |a: f32, b: f32| a > 0.0 && b > 0.0 && (a - 2.0 * wi + b).abs() > lim;
-                    let edge = (u > 0 && u + 1 < w && jump(inv[i - 1], inv[i + 1]))
-                        || (v > 0 && v + 1 < h && jump(inv[i - w], inv[i + w]));
-                    if edge {
-                        data[i] = 0.0;
-                        continue;
-                    }
-                }
-                data[i] = px.apply(z, hsh, gauss);
+            }
+            // Discontinuities: the second difference of inverse depth to both neighbours along
+            // the row or the column, where those neighbours exist and have returns.
+            let jump = |a: f32, b: f32, wi: f32| (a > 0.0) & (b > 0.0) & ((a - 2.0 * wi + b).abs() > thr * wi);
+            let up = if v > 0 { &inv[row - w..row] } else { irow };
+            let down = if v + 1 < h { &inv[row + w..row + 2 * w] } else { irow };
+            let vertical = v > 0 && v + 1 < h;
+            let out = &mut data[row..row + w];
+            for u in 0..w {
+                let z = zrow[u];
+                let hsh = pixel_hash(frame_seed, (row + u) as u64);
+                let edge = edges && {
+                    let wi = irow[u];
+                    let (l, r) = (irow[u.saturating_sub(1)], irow[(u + 1).min(w - 1)]);
+                    let horizontal = (u > 0) & (u + 1 < w) & jump(l, r, wi);
+                    ((hsh & 0xFFFF) < edge_thr) & (horizontal | (vertical & jump(up[u], down[u], wi)))
+                };
+                let keep = (z > 0.0) & !(shadow & hidden[u]) & !edge;
+                let zm = px.apply(z, hsh, gauss);
+                out[u] = if keep { zm } else { 0.0 };
             }
         }
     }
