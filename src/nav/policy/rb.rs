@@ -19,8 +19,12 @@
 //! - Centre blocked with free lanes on both sides ended in GO BACK; here the robot rotates
 //!   towards the side of the goal.
 //! - Both neighbours blocked with the centre free turned right whenever `n <= 2` (the corridor
-//!   rule needed `n > 2`); here the corridor test is the robot's width against the free gap, and
-//!   a gap too narrow is treated like a blocked centre.
+//!   rule needed `n > 2`); here the corridor test is the robot's width plus a margin a side
+//!   against the narrowest gap the lanes allow (the span of the free lanes: an obstacle may
+//!   reach in to just beyond them), and a gap too narrow is treated like a blocked centre. With
+//!   DPoom's 7 lanes 0.09 m apart that gap is at most 0.36 m, so the robot never squeezes
+//!   between two obstacles its outer lanes see; the benchmark's paper-static suite had it
+//!   clip a box corner doing so through a 0.37 m diagonal gap.
 //! - GO BACK reversed blind at full speed (there is no rear sensor); boxed in, the robot
 //!   rotates in place instead, keeping its previous turn direction so it does not dither.
 //! - The `--csv` flag flipped the meaning of "blocked" (free heights instead of rows); lanes here
@@ -59,6 +63,9 @@ pub struct RbParams {
     pub curve_speed_fraction: f64,
     /// Distance at which the goal counts as reached, meters.
     pub goal_tolerance_m: f64,
+    /// Clearance the corridor rule demands on each side of the robot, meters, beyond its width,
+    /// against the narrowest gap the blocked lanes allow (see [`classify`]).
+    pub corridor_margin_m: f64,
 }
 
 impl Default for RbParams {
@@ -72,6 +79,7 @@ impl Default for RbParams {
             min_speed_fraction: 0.3,
             curve_speed_fraction: 0.5,
             goal_tolerance_m: 0.3,
+            corridor_margin_m: 0.03,
         }
     }
 }
@@ -91,6 +99,7 @@ impl RbParams {
         check_range("rb.min_speed_fraction", self.min_speed_fraction, 0.0, 1.0)?;
         check_range("rb.curve_speed_fraction", self.curve_speed_fraction, 0.0, 1.0)?;
         check_range("rb.goal_tolerance_m", self.goal_tolerance_m, 0.01, 10.0)?;
+        check_range("rb.corridor_margin_m", self.corridor_margin_m, 0.0, 1.0)?;
         Ok(())
     }
 }
@@ -126,6 +135,9 @@ pub enum RbAction {
     Rotate(Side),
     /// Every lane blocked: rotate in place (original 4, GO BACK).
     BoxedIn,
+    /// Centre free but between obstacles on both sides with too narrow a gap to pass: rotate
+    /// in place, away from the nearer one unless already rotating.
+    NarrowGap(Side),
     /// Within the goal tolerance.
     GoalReached,
     /// No lanes: stop.
@@ -166,8 +178,10 @@ pub fn classify(lanes: &[LaneResult], p: &RbParams, goal_bearing_rad: f64, robot
                 if centre_blocked {
                     continue;
                 }
-                let gap_m = (lanes[c - n].offset_m - lanes[c + n].offset_m).abs() - spacing;
-                if gap_m >= robot_width_m {
+                // The obstacles may reach in as far as the innermost free lanes' neighbours, so
+                // the gap is only sure to be as wide as the span of the free lanes.
+                let gap_m = (lanes[c - n].offset_m - lanes[c + n].offset_m).abs() - 2.0 * spacing;
+                if gap_m >= robot_width_m + 2.0 * p.corridor_margin_m {
                     return RbAction::Corridor;
                 }
                 // Too narrow to pass: as if the centre were blocked; look further out.
@@ -175,8 +189,26 @@ pub fn classify(lanes: &[LaneResult], p: &RbParams, goal_bearing_rad: f64, robot
             }
             (true, false) if centre_blocked => return RbAction::Rotate(Side::Right),
             (false, true) if centre_blocked => return RbAction::Rotate(Side::Left),
-            (true, false) => return RbAction::Curve(Side::Right),
-            (false, true) => return RbAction::Curve(Side::Left),
+            (true, false) | (false, true) => {
+                // One side blocked here: curving away is only safe if the gap to a block
+                // farther out on the other side lets the robot through; alternating curves
+                // between two obstacles would otherwise steer it straight into the gap.
+                let left_blocked = left;
+                let near = if left_blocked { c - n } else { c + n };
+                let other_side = (n + 1..=n_max).find(|&m| {
+                    let k = if left_blocked { c + m } else { c - m };
+                    blocked(&lanes[k], p)
+                });
+                let away = if left_blocked { Side::Right } else { Side::Left };
+                if let Some(m) = other_side {
+                    let far = if left_blocked { c + m } else { c - m };
+                    let gap_m = (lanes[near].offset_m - lanes[far].offset_m).abs() - 2.0 * spacing;
+                    if gap_m < robot_width_m + 2.0 * p.corridor_margin_m {
+                        return RbAction::NarrowGap(away);
+                    }
+                }
+                return RbAction::Curve(away);
+            }
             (false, false) => {
                 if centre_blocked {
                     return RbAction::Rotate(goal_side(goal_bearing_rad));
@@ -277,10 +309,15 @@ impl LocalPolicy for MorpRb {
                 let side = self.last_rotation.unwrap_or(goal_side(bearing));
                 VelocityCommand::new(0.0, side.sign() * p.turn_radps)
             }
+            RbAction::NarrowGap(away) => {
+                let side = self.last_rotation.unwrap_or(away);
+                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
+            }
         };
         self.last_rotation = match action {
             RbAction::Rotate(s) => Some(s),
             RbAction::BoxedIn => Some(self.last_rotation.unwrap_or(goal_side(bearing))),
+            RbAction::NarrowGap(away) => Some(self.last_rotation.unwrap_or(away)),
             _ => None,
         };
         self.last_action = Some(action);
@@ -341,8 +378,24 @@ mod tests {
         assert_eq!(cls([F, F, F, F, T, F, F], 0.0), RbAction::Curve(Side::Left));
         // Farther out: first blocked pair decides.
         assert_eq!(cls([T, F, F, F, F, F, F], 0.0), RbAction::Curve(Side::Right));
-        // Walls at the outer lanes, the robot fits (gap 0.45 m): corridor.
-        assert_eq!(cls([T, F, F, F, F, F, T], 0.0), RbAction::Corridor);
+        // Blocked on the right at n = 2 and on the left at n = 3: at most 0.27 m between them,
+        // no way through; rotate away from the nearer (right) obstacle.
+        assert_eq!(cls([T, F, F, F, F, T, F], 0.0), RbAction::NarrowGap(Side::Left));
+        assert_eq!(cls([F, T, F, F, F, F, T], 0.0), RbAction::NarrowGap(Side::Right));
+        // Walls at the outer lanes 0.09 m apart: the gap may be as narrow as 0.36 m, under the
+        // 0.335 m robot plus 3 cm a side, so not a corridor; nothing else is free: boxed in.
+        assert_eq!(cls([T, F, F, F, F, F, T], 0.0), RbAction::BoxedIn);
+        // Lanes 0.15 m apart: at least 0.6 m between the outer walls, a corridor.
+        let mut wide = lanes([T, F, F, F, F, F, T]);
+        for (k, l) in wide.iter_mut().enumerate() {
+            l.offset_m = (3.0 - k as f64) * 0.15;
+        }
+        assert_eq!(classify(&wide, &RbParams::default(), 0.0, W), RbAction::Corridor);
+        let strict = RbParams {
+            corridor_margin_m: 0.2,
+            ..RbParams::default()
+        };
+        assert_eq!(classify(&wide, &strict, 0.0, W), RbAction::BoxedIn);
         // Centre blocked: rotate away from the blocked side.
         assert_eq!(cls([F, F, T, T, F, F, F], 0.0), RbAction::Rotate(Side::Right));
         assert_eq!(cls([F, F, F, T, T, F, F], 0.0), RbAction::Rotate(Side::Left));
