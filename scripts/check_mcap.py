@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """Independent check of a dpoom session recording with the PyPI `mcap` reader.
 
-Usage: check_mcap.py FILE [--expect-topic TOPIC ...]
+Usage: check_mcap.py FILE [--expect-topic TOPIC ...] [--dump-poses OUT.json]
 
 Reads every message of FILE through `mcap.reader.make_reader` (which needs a finished file: the
 summary and the closing magic), decodes each JSON message and validates it against its channel's
 JSON schema: with `jsonschema` when installed, else with a minimal checker of required fields and
 types. Also checks that every base64 `data` field decodes to the size its message declares, and
-that the `dpoom.session` metadata record is present.
+that the `dpoom.session` metadata record is present. With `--dump-poses`, also writes the pose of
+every `/dpoom/state` message as `[[stamp_s, x_m, y_m, yaw_rad], ...]` to OUT.json (so a test can
+compare what dpoom replays with what an independent reader finds in the file).
 
 Exit status: 0 all good, 1 a message failed, 2 the file cannot be read, 3 `mcap` is not
 installed (the caller skips).
@@ -92,6 +94,8 @@ def main(argv):
         return 2
     path = argv[1]
     expected = [argv[i + 1] for i, a in enumerate(argv) if a == "--expect-topic" and i + 1 < len(argv)]
+    dump = [argv[i + 1] for i, a in enumerate(argv) if a == "--dump-poses" and i + 1 < len(argv)]
+    poses = []
     validators = {}
     counts = {}
     failures = []
@@ -129,9 +133,16 @@ def main(argv):
                     problems.append(f"{channel.topic}: timestamp {ts} != log time {message.log_time}")
                 failures += problems[:3]
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                if channel.topic == "/dpoom/state" and not problems:
+                    p = msg["pose"]
+                    stamp = msg.get("stamp_s", message.log_time * 1e-9)
+                    poses.append([stamp, p["x_m"], p["y_m"], p["yaw_rad"]])
     except Exception as e:  # noqa: BLE001 - any reader failure means the file is unreadable
         print(f"cannot read {path}: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
+    if dump:
+        with open(dump[0], "w") as f:
+            json.dump(poses, f)
     for t in expected:
         if counts.get(t, 0) == 0:
             failures.append(f"no messages on {t}")

@@ -427,12 +427,21 @@ impl Autonomy {
     }
 }
 
-impl Controller for Autonomy {
-    fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
+impl Autonomy {
+    /// [`Controller::decide`] with everything the decision produced (lanes, commander,
+    /// blocker), for callers that record or show it. The first decision adopts `state.goal`
+    /// when no goal was set.
+    pub fn decide_state(&mut self, frame: &DepthFrame, state: &RobotState) -> Decision {
         if self.goal.is_none() && self.last_decision_s.is_none() {
             self.goal = state.goal;
         }
-        self.decide_frame(frame, state.pose, state.velocity, state.stamp_s).cmd
+        self.decide_frame(frame, state.pose, state.velocity, state.stamp_s)
+    }
+}
+
+impl Controller for Autonomy {
+    fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
+        self.decide_state(frame, state).cmd
     }
 
     /// MORP's lane samples are all this controller reads of a frame.

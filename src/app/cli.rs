@@ -39,6 +39,8 @@ pub enum Cmd {
     Bench(BenchCmd),
     /// Inspect and repair session logs (MCAP).
     Log(crate::app::cmd_log::LogArgs),
+    /// Replay a session log in the console, summarize it, or re-run it through the stack.
+    Replay(crate::app::cmd_replay::ReplayArgs),
     /// Check the robot before driving: config, motors, camera, disk.
     Preflight(crate::app::cmd_preflight::PreflightArgs),
     /// Check a configuration file and print the resolved configuration.
@@ -81,12 +83,17 @@ pub fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> anyhow::Result<()> {
     let cfg = load_config(cli.config.as_ref())?;
+    let cli_config = cli.config.clone();
     match cli.command.unwrap_or(Cmd::Run(crate::app::run::RunArgs::default())) {
         Cmd::Run(args) => crate::app::run::run(&args, cfg),
         Cmd::Morp(args) => crate::app::cmd_morp::run(&args, &cfg),
         Cmd::Plan(args) => crate::app::cmd_plan::run(&args, &cfg),
         Cmd::Slam(args) => crate::app::cmd_slam::run(&args, &cfg),
         Cmd::Log(args) => crate::app::cmd_log::run(&args, &cfg),
+        Cmd::Replay(mut args) => {
+            args.config_file = cli_config;
+            crate::app::cmd_replay::run(&args, &cfg)
+        }
         Cmd::Preflight(args) => crate::app::cmd_preflight::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Nav(args)) => crate::app::bench_nav::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Planning(args)) => crate::app::bench_planning::run(&args, &cfg),

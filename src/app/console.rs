@@ -7,7 +7,12 @@
 //!   and when it ends.
 //! - control: MORP and the policy on every frame through [`Autonomy`], operator commands, the
 //!   telemetry snapshot for the UI (`watch`: the UI only ever sees the newest).
-//! - UI: the terminal loop; it sends [`Command`]s through a bounded channel.
+//! - UI: the terminal loop; it sends [`Command`]s through a bounded channel and shows the robot
+//!   side's log lines (bounded `mpsc`, dropped when full).
+//! - recorder (a thread, while recording: `--record` or the `r` key): the control task taps its
+//!   sensors, frames, decisions and operator commands into a [`RecordSink`] with `try_send`, so a
+//!   slow disk drops messages (counted, shown in the status bar) instead of delaying a decision;
+//!   a recorder error is logged, stops the recording and leaves the robot running.
 //! - supervisor (this function): if any task fails or panics, it engages the e-stop at once
 //!   (the backend checks it every physics slice, 5 ms), reports why on screen, and keeps the UI
 //!   up so the operator can read it; quitting stops the robot, then restores the terminal.
@@ -21,6 +26,9 @@ use tokio::sync::{mpsc, watch};
 use crate::app::autonomy::Autonomy;
 use crate::app::backend::{run_sim_backend, BackendOutputs, SensorMsg, Shared, SimTruth, StampedCommand};
 use crate::app::rates::RateMeter;
+use crate::app::recorder::session::{Backpressure, RecordSink};
+use crate::app::recorder::tap::{PathPoses, StackTap};
+use crate::app::recorder::RecorderParams;
 use crate::app::run::RunArgs;
 use crate::app::telemetry::{Blocker, Command, DepthThumbnail, LogLevel, LogLine, SlamMode, Telemetry};
 use crate::app::worlds::{load_scenario_with_people, true_map};
@@ -57,6 +65,7 @@ struct Wiring {
     telemetry_tx: watch::Sender<Arc<Telemetry>>,
     op_rx: mpsc::Receiver<Command>,
     fault_rx: watch::Receiver<Option<String>>,
+    log_tx: mpsc::Sender<LogLine>,
 }
 
 async fn console_main(
@@ -77,6 +86,7 @@ async fn console_main(
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(Telemetry::empty("sim")));
     let (op_tx, op_rx) = mpsc::channel::<Command>(64);
     let (fault_tx, fault_rx) = watch::channel::<Option<String>>(None);
+    let (log_tx, log_rx) = mpsc::channel::<LogLine>(256);
 
     let backend_shared = shared.clone();
     let backend = tokio::task::spawn_blocking(move || {
@@ -100,15 +110,21 @@ async fn console_main(
         telemetry_tx,
         op_rx,
         fault_rx,
+        log_tx,
     };
-    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning));
+    let recording = Recording {
+        params: args.record.params(&cfg.recorder),
+        start: args.record.record,
+        world: cfg.sim.world.clone(),
+    };
+    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning, recording));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
         config: cfg.console.clone(),
         color: crate::app::ui::theme::ColorMode::from_env(args.color),
     };
     // The UI future stays on this thread (it holds non-Send terminal state); the robot side runs
     // on the runtime's workers, so a busy screen never delays a decision.
-    let ui = crate::app::ui::terminal::run_console(ui_opts, telemetry_rx, op_tx);
+    let ui = crate::app::ui::terminal::run_console(ui_opts, telemetry_rx, op_tx, log_rx);
 
     // Supervise: the UI ends the session; any other task ending first is a fault.
     tokio::pin!(backend);
@@ -153,12 +169,99 @@ fn describe_end(task: &str, r: anyhow::Result<()>) -> String {
     }
 }
 
+/// How the control task records.
+struct Recording {
+    params: RecorderParams,
+    /// Start at once (`--record`).
+    start: bool,
+    world: String,
+}
+
+/// A running recording as the control task holds it.
+struct Active {
+    sink: RecordSink,
+    tap: StackTap,
+}
+
+impl Active {
+    /// The status bar's text: the file, and the losses if any.
+    fn label(&self) -> String {
+        let lost = self.tap.lost;
+        if lost == 0 {
+            self.sink.file_name()
+        } else {
+            format!("{} ({lost} dropped)", self.sink.file_name())
+        }
+    }
+}
+
+/// Sends a log line to the console (dropped if its queue is full: the UI is only slow) and to
+/// the recording.
+fn log_line(w: &Wiring, rec: &mut Option<Active>, stamp_s: f64, level: LogLevel, text: String) {
+    if let Some(a) = rec.as_mut() {
+        a.tap.log(&a.sink, stamp_s, level, text.clone());
+    }
+    let _ = w.log_tx.try_send(LogLine { stamp_s, level, text });
+}
+
+/// Starts recording; a failure is logged and recording stays off.
+fn start_recording(cfg: &Config, r: &Recording, w: &Wiring, rec: &mut Option<Active>, now_s: f64) {
+    if rec.is_some() {
+        return;
+    }
+    match crate::app::run::start_recording(cfg, &r.params, "sim", &r.world, Backpressure::Drop) {
+        Ok(sink) => {
+            let text = format!("recording to {}", sink.path().display());
+            *rec = Some(Active {
+                tap: StackTap::new(cfg, &r.params),
+                sink,
+            });
+            log_line(w, rec, now_s, LogLevel::Info, text);
+        }
+        Err(e) => log_line(w, rec, now_s, LogLevel::Error, format!("cannot start recording: {e:#}")),
+    }
+}
+
+/// Stops recording: the file is finished on a blocking thread (it flushes and fsyncs), which
+/// logs the outcome when done. `why` says why when it was not the operator.
+fn stop_recording(w: &Wiring, rec: &mut Option<Active>, now_s: f64, why: Option<String>) {
+    let Some(a) = rec.take() else { return };
+    if let Some(why) = &why {
+        let _ = w.log_tx.try_send(LogLine {
+            stamp_s: now_s,
+            level: LogLevel::Error,
+            text: format!("recording failed, stopped: {why}"),
+        });
+    }
+    let log_tx = w.log_tx.clone();
+    let lost = a.tap.lost;
+    tokio::task::spawn_blocking(move || {
+        let r = a.sink.stop();
+        let (level, text) = match &r.error {
+            Some(e) => (
+                LogLevel::Error,
+                format!("recording {} ended with an error: {e}", r.path),
+            ),
+            None => (
+                if lost > 0 { LogLevel::Warn } else { LogLevel::Info },
+                format!("recording saved: {} ({} messages, {lost} dropped)", r.path, r.messages),
+            ),
+        };
+        let _ = log_tx.blocking_send(LogLine {
+            stamp_s: now_s,
+            level,
+            text,
+        });
+    });
+}
+
 /// MORP, the policy and the telemetry snapshot, on every frame.
 async fn control_task(
     cfg: Config,
     mut w: Wiring,
     map: Arc<OccupancyGrid>,
     planning: PlanningMap,
+    recording: Recording,
 ) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg)?;
     // The world's true map stands for a saved map until localization runs in the loop.
@@ -166,11 +269,20 @@ async fn control_task(
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
-    let mut log: Vec<LogLine> = Vec::new();
     let mut last_publish_s = f64::NEG_INFINITY;
     let mut fault: Option<String> = None;
     let backend_label = "sim".to_string();
+    let mut rec: Option<Active> = None;
+    let mut path_poses = PathPoses::default();
+    if recording.start {
+        start_recording(&cfg, &recording, &w, &mut rec, w.shared.clock_s());
+    }
     loop {
+        // A recorder that died (disk full, I/O error) stops the recording, not the robot.
+        if let Some(why) = rec.as_ref().filter(|a| a.sink.is_closed()).map(|a| a.sink.error()) {
+            let why = why.unwrap_or_else(|| "the recorder thread ended".into());
+            stop_recording(&w, &mut rec, w.shared.clock_s(), Some(why));
+        }
         tokio::select! {
             changed = w.frame_rx.changed() => {
                 if changed.is_err() {
@@ -184,12 +296,27 @@ async fn control_task(
                 let decision = autonomy.decide_frame(&frame, truth.pose, VelocityCommand::STOP, now);
                 decision_rate.tick(now);
                 let _ = w.cmd_tx.send(StampedCommand { stamp_s: w.shared.clock_s(), cmd: decision.cmd });
-                if now - last_publish_s >= 1.0 / 15.0 {
-                    last_publish_s = now;
-                    ui_rate.tick(now);
+                let publish = now - last_publish_s >= 1.0 / 15.0;
+                if publish || rec.is_some() {
+                    if publish {
+                        last_publish_s = now;
+                        ui_rate.tick(now);
+                    }
                     let rates = vec![camera_rate.snapshot(now), decision_rate.snapshot(now), ui_rate.snapshot(now)];
-                    let t = snapshot(&cfg, &autonomy, &decision, &frame, &truth, &map, rates, w.shared.battery_v(), fault.as_deref(), &backend_label);
-                    w.telemetry_tx.send_replace(Arc::new(t));
+                    let mut t = snapshot(&cfg, &autonomy, &decision, &frame, &truth, &map, rates, w.shared.battery_v(), fault.as_deref(), &backend_label);
+                    t.path = path_poses.poses(autonomy.path());
+                    if let Some(a) = rec.as_mut() {
+                        // The decided frame first, then the state: a rerun pairs them by time.
+                        a.tap.on_frame(&a.sink, &frame);
+                        t.recording = Some(a.label());
+                        let ui_copy = publish.then(|| t.clone());
+                        a.tap.on_decision(&a.sink, t);
+                        if let Some(t) = ui_copy {
+                            publish_ui(&w, t, &frame, &cfg);
+                        }
+                    } else {
+                        publish_ui(&w, t, &frame, &cfg);
+                    }
                 }
             }
             op = w.op_rx.recv() => {
@@ -199,15 +326,34 @@ async fn control_task(
                     // The backend acts on this within one physics slice, before any frame.
                     w.shared.estop.store(on, Ordering::SeqCst);
                 }
-                if let Some(msg) = autonomy.handle(&op, now) {
-                    log.push(LogLine { stamp_s: now, level: LogLevel::Warn, text: msg });
+                if let Some(a) = rec.as_mut() {
+                    a.tap.on_operator(&a.sink, now, &op);
                 }
-                if matches!(op, Command::Quit) {
-                    w.shared.estop.store(true, Ordering::SeqCst);
-                    return Ok(());
+                if let Some(msg) = autonomy.handle(&op, now) {
+                    log_line(&w, &mut rec, now, LogLevel::Warn, msg);
+                }
+                match op {
+                    Command::SetRecording(true) => start_recording(&cfg, &recording, &w, &mut rec, now),
+                    Command::SetRecording(false) => stop_recording(&w, &mut rec, now, None),
+                    Command::Quit => {
+                        w.shared.estop.store(true, Ordering::SeqCst);
+                        // Finish the file before the runtime goes away.
+                        if let Some(a) = rec.take() {
+                            let _ = tokio::task::spawn_blocking(move || a.sink.stop()).await;
+                        }
+                        return Ok(());
+                    }
+                    _ => {}
                 }
             }
-            _ = w.sensor_rx.recv() => {}
+            msg = w.sensor_rx.recv() => {
+                if let (Some(msg), Some(a)) = (msg, rec.as_mut()) {
+                    match msg {
+                        SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, &t),
+                        SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, &s),
+                    }
+                }
+            }
             f = w.fault_rx.changed() => {
                 if f.is_ok() {
                     fault = w.fault_rx.borrow().clone();
@@ -216,6 +362,12 @@ async fn control_task(
             }
         }
     }
+}
+
+/// Publishes a snapshot to the UI with the depth thumbnail (only the UI needs it).
+fn publish_ui(w: &Wiring, mut t: Telemetry, frame: &DepthFrame, cfg: &Config) {
+    t.depth = Some(Arc::new(thumbnail(frame, 80, 30, cfg.camera.max_range_m as f32)));
+    w.telemetry_tx.send_replace(Arc::new(t));
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -259,7 +411,6 @@ fn snapshot(
     t.map_revision = map.revision();
     t.lanes = decision.lanes.clone();
     t.max_step_mm = autonomy.max_step_mm();
-    t.depth = Some(Arc::new(thumbnail(frame, 80, 30, cfg.camera.max_range_m as f32)));
     t.rates = rates;
     t.people = truth.people.iter().map(|p| (p.x_m, p.y_m, p.radius_m)).collect();
     t.footprint_length_m = cfg.robot.footprint_length_m;
@@ -270,7 +421,16 @@ fn snapshot(
 /// Downsamples a depth frame by taking the nearest valid depth of each block (obstacles stay
 /// visible at terminal resolution).
 pub fn thumbnail(frame: &DepthFrame, width: usize, height: usize, max_range_m: f32) -> DepthThumbnail {
-    let img = &frame.image;
+    thumbnail_image(&frame.image, width, height, max_range_m)
+}
+
+/// [`thumbnail`] of a bare image (the replay's recorded frames).
+pub fn thumbnail_image(
+    img: &crate::nav::depth::DepthImage,
+    width: usize,
+    height: usize,
+    max_range_m: f32,
+) -> DepthThumbnail {
     let (sw, sh) = (img.width(), img.height());
     let mut out = vec![0.0f32; width * height];
     for ty in 0..height {

@@ -2,6 +2,10 @@
 //!
 //! Headless runs use the lockstep runner ([`crate::app::episode`]): simulated time as fast as the
 //! machine allows, deterministic for a seed. The console runs the same stack in real time.
+//!
+//! `--record` records the session from the start ([`crate::app::recorder`]): headless, the
+//! controller is wrapped in a [`RecordingController`] that taps every sensor batch and decision
+//! (with [`Backpressure::Block`]: simulated time waits for the disk, so the log is complete).
 
 use std::collections::BTreeMap;
 
@@ -10,12 +14,20 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
-use crate::app::episode::{run_episode, EpisodeParams, Outcome};
+use crate::app::episode::{run_episode, Controller, EpisodeParams, Outcome, RobotState, SensorBatch};
+use crate::app::recorder::session::{session_meta, Backpressure, RecordSink, RecordingReport};
+use crate::app::recorder::tap::StackTap;
+use crate::app::recorder::RecorderParams;
+use crate::app::telemetry::{LogLevel, SlamMode, Telemetry};
 use crate::app::worlds::load_scenario_with_people;
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
+use crate::hw::{DepthFrame, VelocityCommand};
+use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::geom::Pose2;
+use crate::nav::grid::OccupancyGrid;
 use crate::nav::planner::PlanningMap;
+use std::sync::Arc;
 
 #[derive(Debug, Clone, Args, Default)]
 pub struct RunArgs {
@@ -50,6 +62,171 @@ pub struct RunArgs {
     /// Colours in the console (NO_COLOR is honoured in `auto`).
     #[arg(long, value_enum, default_value_t = crate::app::ui::theme::ColorChoice::Auto)]
     pub color: crate::app::ui::theme::ColorChoice,
+    #[command(flatten)]
+    pub record: RecordArgs,
+}
+
+/// How depth frames are recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DepthRecording {
+    /// None.
+    Off,
+    /// At `recorder.depth_rate_hz`, downsampled by `recorder.depth_downsample`.
+    Throttled,
+    /// Every decided frame at full resolution (32FC1), for `dpoom replay --rerun`.
+    Full,
+}
+
+/// The recording flags of `dpoom run`.
+#[derive(Debug, Clone, Args, Default)]
+pub struct RecordArgs {
+    /// Record the session to `DIR/dpoom-YYYYMMDD-HHMMSS.mcap` from the start (the console's
+    /// `r` key toggles it too).
+    #[arg(long)]
+    pub record: bool,
+    /// Folder for recordings (overrides `recorder.dir`).
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<std::path::PathBuf>,
+    /// Depth frames in the recording (default: as `recorder.depth_full` says, else throttled).
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub record_depth: Option<DepthRecording>,
+}
+
+impl RecordArgs {
+    /// The recorder parameters after the flags.
+    pub fn params(&self, base: &RecorderParams) -> RecorderParams {
+        let mut p = base.clone();
+        if let Some(dir) = &self.log_dir {
+            p.dir = dir.clone();
+        }
+        match self.record_depth {
+            Some(DepthRecording::Off) => {
+                p.depth_full = false;
+                p.depth_rate_hz = 0.0;
+            }
+            Some(DepthRecording::Throttled) => p.depth_full = false,
+            Some(DepthRecording::Full) => p.depth_full = true,
+            None => {}
+        }
+        p
+    }
+}
+
+/// The headless controller with the recorder tapped in: every sensor batch and decision is
+/// also sent to the recorder. Decisions and poses are exactly those of the wrapped stack.
+pub struct RecordingController<'a> {
+    pub inner: &'a mut Autonomy,
+    pub sink: &'a RecordSink,
+    pub tap: StackTap,
+    cfg: &'a Config,
+    map: Arc<OccupancyGrid>,
+    battery_v: Option<f64>,
+    true_pose: Pose2,
+    decisions: u64,
+    last_plan_error: Option<String>,
+}
+
+impl<'a> RecordingController<'a> {
+    pub fn new(inner: &'a mut Autonomy, sink: &'a RecordSink, cfg: &'a Config, map: Arc<OccupancyGrid>) -> Self {
+        Self {
+            inner,
+            sink,
+            tap: StackTap::new(cfg, &cfg.recorder),
+            cfg,
+            map,
+            battery_v: None,
+            true_pose: Pose2::IDENTITY,
+            decisions: 0,
+            last_plan_error: None,
+        }
+    }
+
+    pub fn with_params(mut self, params: &RecorderParams) -> Self {
+        self.tap = StackTap::new(self.cfg, params);
+        self
+    }
+}
+
+impl Controller for RecordingController<'_> {
+    fn on_sensors(&mut self, batch: &SensorBatch<'_>, true_pose: Pose2) {
+        self.inner.on_sensors(batch, true_pose);
+        self.true_pose = true_pose;
+        if let Some(w) = &batch.wheels {
+            self.tap.on_wheels(self.sink, w);
+        }
+        for s in batch.imu {
+            self.tap.on_imu(self.sink, s);
+        }
+        self.battery_v = batch.battery_v;
+    }
+
+    fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
+        let d = self.inner.decide_state(frame, state);
+        self.decisions += 1;
+        self.tap.on_frame_ref(self.sink, frame);
+        let plan_error = self.inner.plan_failure().map(|e| e.to_string());
+        if plan_error != self.last_plan_error {
+            if let Some(e) = &plan_error {
+                self.tap
+                    .log(self.sink, state.stamp_s, LogLevel::Warn, format!("no path: {e}"));
+            }
+            self.last_plan_error = plan_error;
+        }
+        let mut t = Telemetry::empty("sim");
+        t.stamp_s = state.stamp_s;
+        t.pose = state.pose;
+        t.true_pose = Some(self.true_pose);
+        t.velocity = state.velocity;
+        t.command = d.cmd;
+        t.commander = d.commander;
+        t.local_policy = self.inner.local_policy();
+        t.estop = self.inner.estop();
+        t.slam_mode = SlamMode::Mapping;
+        t.localized = true;
+        t.battery_v = self.battery_v;
+        t.battery_warn_v = self.cfg.sim.battery.warn_v;
+        t.battery_full_v = self.cfg.sim.battery.full_v;
+        t.battery_empty_v = self.cfg.sim.battery.empty_v;
+        t.blocker = d.blocker.clone();
+        t.goal = self.inner.goal();
+        t.path = self.tap.path(self.inner.path());
+        t.distance_remaining_m = t.goal.map(|g| g.distance_to(&state.pose));
+        t.eta_s = t
+            .distance_remaining_m
+            .map(|d| d / self.cfg.robot.max_linear_mps.max(1e-3));
+        t.map = Some(self.map.clone());
+        t.map_revision = self.map.revision();
+        t.lanes = d.lanes;
+        t.max_step_mm = self.inner.max_step_mm();
+        t.footprint_length_m = self.cfg.robot.footprint_length_m;
+        t.footprint_width_m = self.cfg.robot.footprint_width_m;
+        t.rates = Vec::new();
+        self.tap.on_decision(self.sink, t);
+        d.cmd
+    }
+
+    fn pose_estimate(&self, true_pose: Pose2) -> Pose2 {
+        self.inner.pose_estimate(true_pose)
+    }
+
+    fn depth_pixels(&mut self, intrinsics: &Intrinsics, mount: &CameraMount) -> Option<Vec<u32>> {
+        self.inner.depth_pixels(intrinsics, mount)
+    }
+}
+
+/// Starts a recording for a run on `world` and writes its first log line.
+pub fn start_recording(
+    cfg: &Config,
+    params: &RecorderParams,
+    backend: &str,
+    world: &str,
+    policy: Backpressure,
+) -> anyhow::Result<RecordSink> {
+    params.validate()?;
+    let meta = session_meta(cfg, backend, world, &[("seed", cfg.sim.seed.to_string())]);
+    let sink = RecordSink::start(&params.dir, &meta, params, policy)
+        .with_context(|| format!("starting the recording in {}", params.dir.display()))?;
+    Ok(sink)
 }
 
 /// Parses `X,Y` in meters.
@@ -91,6 +268,8 @@ pub struct RunSummary {
     pub frames: u64,
     pub decisions: u64,
     pub rates_hz: BTreeMap<String, f64>,
+    /// The session file, when `--record` was given.
+    pub recording: Option<RecordingReport>,
 }
 
 pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
@@ -116,6 +295,7 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
     // The world's true map stands for a saved map until localization runs in the loop (the
     // console does the same).
     let map = crate::app::worlds::true_map(&scenario.world, &cfg.robot);
+    let map_for_record = map.clone();
     let mut sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
     let mut controller = Autonomy::new(&cfg).context("building the control stack")?;
     controller.set_planning_map(Some(PlanningMap::new(map, &cfg.planner)));
@@ -127,7 +307,38 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         ..EpisodeParams::default()
     };
     let people = sim.people().len();
-    let result = run_episode(&mut sim, &mut controller, goal, &params);
+    let record_params = args.record.params(&cfg.recorder);
+    let (result, recording) = if args.record.record {
+        let sink = start_recording(&cfg, &record_params, &args.backend, &cfg.sim.world, Backpressure::Block)?;
+        let map = Arc::new(map_for_record);
+        let result = {
+            let mut rc = RecordingController::new(&mut controller, &sink, &cfg, map).with_params(&record_params);
+            rc.tap.log(
+                &sink,
+                0.0,
+                LogLevel::Info,
+                format!("headless run on {} seed {}", cfg.sim.world, cfg.sim.seed),
+            );
+            let r = run_episode(&mut sim, &mut rc, goal, &params);
+            rc.tap.log(
+                &sink,
+                r.sim_s,
+                LogLevel::Info,
+                format!(
+                    "run ended: {:?} after {:.2} s, {:.2} m",
+                    r.outcome, r.sim_s, r.path_length_m
+                ),
+            );
+            r
+        };
+        let report = sink.stop();
+        if let Some(e) = &report.error {
+            eprintln!("dpoom: recording failed: {e} (the file reads up to its last flush)");
+        }
+        (result, Some(report))
+    } else {
+        (run_episode(&mut sim, &mut controller, goal, &params), None)
+    };
     if let Some(path) = &args.trajectory {
         std::fs::write(path, crate::app::episode::trajectory_csv(&result.trajectory, people))
             .with_context(|| format!("writing the trajectory to {}", path.display()))?;
@@ -161,6 +372,7 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         frames: result.frames,
         decisions: result.decisions,
         rates_hz: rates,
+        recording,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -178,6 +390,15 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         }
         for (k, v) in &summary.rates_hz {
             println!("  {k:<8} {v:7.1} Hz");
+        }
+        if let Some(r) = &summary.recording {
+            println!(
+                "recorded {} messages to {} ({} dropped{})",
+                r.messages,
+                r.path,
+                r.dropped,
+                r.error.as_deref().map(|e| format!("; failed: {e}")).unwrap_or_default()
+            );
         }
     }
     Ok(())

@@ -1,7 +1,8 @@
 //! Cross-check of a recorded session by an independent reader: the PyPI `mcap` package runs
 //! `scripts/check_mcap.py`, which decodes every message and validates it against its channel's
 //! JSON schema. Uses `$DPOOM_PYTHON` (default `python3`); skips with a printed reason when
-//! Python or its `mcap` package is missing.
+//! Python or its `mcap` package is missing. Checked: a synthetic session that feeds every topic,
+//! a real recorded headless run (shared with `replay_cli.rs`), and recovered cut files.
 
 use std::path::Path;
 use std::process::Command;
@@ -103,4 +104,117 @@ fn python_mcap_reads_a_recovered_cut_file() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// The topics a headless run records (no operator at the keys: no operator actions or bookmarks).
+const HEADLESS_TOPICS: [Topic; 19] = [
+    Topic::Tf,
+    Topic::Pose,
+    Topic::Odom,
+    Topic::TruePose,
+    Topic::Goal,
+    Topic::Map,
+    Topic::Path,
+    Topic::Scan,
+    Topic::Depth,
+    Topic::DepthCalibration,
+    Topic::Log,
+    Topic::State,
+    Topic::Lanes,
+    Topic::Command,
+    Topic::Battery,
+    Topic::TaskRates,
+    Topic::Mode,
+    Topic::Wheels,
+    Topic::Imu,
+];
+
+#[test]
+fn python_mcap_validates_a_real_recorded_run_and_its_poses() {
+    let py = python();
+    if let Err(why) = has_python_mcap(&py) {
+        eprintln!("skipping: {why}");
+        return;
+    }
+    let r = crate::replay_cli::recorded_run();
+    let dump = r.file.with_extension("poses.json");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py");
+    let mut cmd = Command::new(&py);
+    cmd.arg(script).arg(&r.file).arg("--dump-poses").arg(&dump);
+    for t in HEADLESS_TOPICS {
+        cmd.args(["--expect-topic", t.name()]);
+    }
+    let out = cmd.output().expect("run check_mcap.py");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "check_mcap.py failed on the recorded run ({:?}):\n{stdout}\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("checked"), "{stdout}");
+    // The poses the independent reader found are, bit for bit, those dpoom replays.
+    let python_poses: Vec<[f64; 4]> = serde_json::from_slice(&std::fs::read(&dump).unwrap()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_dpoom"))
+        .args(["replay", "--headless", "--json"])
+        .arg(&r.file)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let replayed: Vec<[f64; 4]> = v["poses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            [
+                p["stamp_s"].as_f64().unwrap(),
+                p["x_m"].as_f64().unwrap(),
+                p["y_m"].as_f64().unwrap(),
+                p["yaw_rad"].as_f64().unwrap(),
+            ]
+        })
+        .collect();
+    assert!(!replayed.is_empty());
+    assert_eq!(replayed, python_poses);
+}
+
+#[test]
+fn python_mcap_reads_a_real_run_cut_at_arbitrary_bytes_once_recovered() {
+    let py = python();
+    if let Err(why) = has_python_mcap(&py) {
+        eprintln!("skipping: {why}");
+        return;
+    }
+    let r = crate::replay_cli::recorded_run();
+    let bytes = std::fs::read(&r.file).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let full = read::info(&r.file).unwrap().end.messages;
+    for (k, cut) in [bytes.len() / 5, bytes.len() / 2 + 17, bytes.len() - 9]
+        .into_iter()
+        .enumerate()
+    {
+        let path = dir.path().join(format!("cut{k}.mcap"));
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let fixed = dir.path().join(format!("fixed{k}.mcap"));
+        let end = read::recover(&path, &fixed).unwrap();
+        assert!(
+            !end.finished && end.messages > 0 && end.messages < full,
+            "cut at {cut}: {end:?}"
+        );
+        let out = check(&py, &fixed);
+        // `check` expects every topic; a cut run lacks the operator topics at least, so only
+        // the exit status for a readable file with valid messages matters: 0 or 1 with nothing
+        // but missing topics.
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let bad: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("FAIL") && !l.contains("no messages on"))
+            .collect();
+        assert!(
+            matches!(out.status.code(), Some(0) | Some(1)) && bad.is_empty(),
+            "cut at {cut}: {:?}\n{stderr}",
+            out.status.code()
+        );
+    }
 }

@@ -380,6 +380,65 @@ pub fn lane_stop_name(s: LaneStop) -> &'static str {
     }
 }
 
+/// The inverse of [`commander_name`].
+pub fn parse_commander(s: &str) -> Option<Commander> {
+    [
+        Commander::Idle,
+        Commander::Teleop,
+        Commander::PathFollower,
+        Commander::MorpRb,
+        Commander::MorpIl,
+    ]
+    .into_iter()
+    .find(|c| commander_name(*c) == s)
+}
+
+/// The inverse of [`policy_name`].
+pub fn parse_policy(s: &str) -> Option<LocalPolicyKind> {
+    [LocalPolicyKind::Rb, LocalPolicyKind::Il]
+        .into_iter()
+        .find(|p| policy_name(*p) == s)
+}
+
+/// The inverse of [`slam_mode_name`].
+pub fn parse_slam_mode(s: &str) -> Option<SlamMode> {
+    [SlamMode::Mapping, SlamMode::Localization]
+        .into_iter()
+        .find(|m| slam_mode_name(*m) == s)
+}
+
+/// The inverse of [`lane_stop_name`].
+pub fn parse_lane_stop(s: &str) -> Option<LaneStop> {
+    [LaneStop::Obstacle, LaneStop::Drop, LaneStop::Invalid, LaneStop::Free]
+        .into_iter()
+        .find(|l| lane_stop_name(*l) == s)
+}
+
+/// The inverse of [`blocker_value`]'s `kind` and `detail`.
+pub fn parse_blocker(kind: &str, detail: &str) -> Option<Blocker> {
+    Some(match kind {
+        "none" => Blocker::None,
+        "no_goal" => Blocker::NoGoal,
+        "estop" => Blocker::EStop,
+        "goal_reached" => Blocker::GoalReached,
+        "localization_lost" => Blocker::LocalizationLost,
+        "blocked" => Blocker::Blocked,
+        "no_path" => Blocker::NoPath(detail.to_string()),
+        "battery_low" => Blocker::BatteryLow,
+        "fault" => Blocker::Fault(detail.to_string()),
+        _ => return None,
+    })
+}
+
+/// The inverse of [`occupancy_value`] (any other value reads as unknown).
+pub fn parse_occupancy(v: i8) -> CellState {
+    match v {
+        0 => CellState::Free,
+        100 => CellState::Occupied,
+        _ => CellState::Unknown,
+    }
+}
+
 pub fn blocker_value(b: &Blocker) -> Value {
     let (kind, detail) = match b {
         Blocker::None => ("none", ""),
@@ -414,6 +473,40 @@ pub fn goal_in_base_value(map_from_base: &Pose2, goal: &Pose2) -> Value {
         "distance_m": g.x_m.hypot(g.y_m),
         "bearing_rad": g.y_m.atan2(g.x_m),
     })
+}
+
+/// Angular resolution of [`lanes_scan`], radians (0.5 degrees).
+pub const LANE_SCAN_STEP_RAD: f64 = std::f64::consts::PI / 360.0;
+
+/// MORP's lane dead-ends as a planar scan in `base_link` (what the recording shows as
+/// `/scan`): beams every [`LANE_SCAN_STEP_RAD`] across `fov_rad` centred on +x, each holding
+/// the nearest dead-end (`hypot(range, lateral)`) whose bearing falls in it, 0 ("no return")
+/// elsewhere. A lane's point is drawn at its beam's bearing, so it is off by at most half a
+/// step (1.3 cm at 3 m); a `foxglove.LaserScan` has only equally spaced beams, and lanes are
+/// equally spaced sideways, not in bearing. Returns `(start_angle_rad, end_angle_rad, ranges)`.
+pub fn lanes_scan(lanes: &[LaneView], fov_rad: f64) -> (f64, f64, Vec<f64>) {
+    let half = (fov_rad.abs() / 2.0).min(std::f64::consts::PI);
+    let beams = ((2.0 * half / LANE_SCAN_STEP_RAD).round() as usize).max(1);
+    let start = -(beams as f64) * LANE_SCAN_STEP_RAD / 2.0;
+    let mut ranges = vec![0.0f64; beams];
+    for l in lanes {
+        let r = l.range_m.hypot(l.lateral_m);
+        if !(r.is_finite() && r > 0.0) {
+            continue;
+        }
+        let k = ((l.lateral_m.atan2(l.range_m) - start) / LANE_SCAN_STEP_RAD).floor();
+        if k >= 0.0 && (k as usize) < beams {
+            let slot = &mut ranges[k as usize];
+            if *slot == 0.0 || r < *slot {
+                *slot = r;
+            }
+        }
+    }
+    // end_angle is the last beam's bearing (Foxglove spaces beams (end - start) / (n - 1)).
+    let end = start + (beams.saturating_sub(1)) as f64 * LANE_SCAN_STEP_RAD;
+    // Beam k covers [start + k step, start + (k+1) step): shift to the centres.
+    let c = LANE_SCAN_STEP_RAD / 2.0;
+    (start + c, end + c, ranges)
 }
 
 pub fn lanes_value(t: Time, lanes: &[LaneView]) -> Value {
@@ -464,6 +557,80 @@ pub fn operator_value(t: Time, cmd: &Command) -> Value {
 mod tests {
     use super::*;
     use crate::nav::grid::MapLimits;
+
+    #[test]
+    fn names_parse_back_to_what_they_name() {
+        for c in [
+            Commander::Idle,
+            Commander::Teleop,
+            Commander::PathFollower,
+            Commander::MorpRb,
+            Commander::MorpIl,
+        ] {
+            assert_eq!(parse_commander(commander_name(c)), Some(c));
+        }
+        for p in [LocalPolicyKind::Rb, LocalPolicyKind::Il] {
+            assert_eq!(parse_policy(policy_name(p)), Some(p));
+        }
+        for m in [SlamMode::Mapping, SlamMode::Localization] {
+            assert_eq!(parse_slam_mode(slam_mode_name(m)), Some(m));
+        }
+        for l in [LaneStop::Obstacle, LaneStop::Drop, LaneStop::Invalid, LaneStop::Free] {
+            assert_eq!(parse_lane_stop(lane_stop_name(l)), Some(l));
+        }
+        for b in [
+            Blocker::None,
+            Blocker::NoGoal,
+            Blocker::EStop,
+            Blocker::GoalReached,
+            Blocker::LocalizationLost,
+            Blocker::Blocked,
+            Blocker::NoPath("wall".into()),
+            Blocker::BatteryLow,
+            Blocker::Fault("motor".into()),
+        ] {
+            let v = blocker_value(&b);
+            let parsed = parse_blocker(v["kind"].as_str().unwrap(), v["detail"].as_str().unwrap());
+            assert_eq!(parsed, Some(b));
+        }
+        for c in [CellState::Free, CellState::Occupied, CellState::Unknown] {
+            assert_eq!(parse_occupancy(occupancy_value(c)), c);
+        }
+        assert_eq!(parse_commander("nobody"), None);
+        assert_eq!(parse_blocker("weird", ""), None);
+    }
+
+    #[test]
+    fn lane_scan_puts_each_lane_in_its_bearing_beam() {
+        let lane = |range_m: f64, lateral_m: f64| LaneView {
+            range_m,
+            lateral_m,
+            stop: LaneStop::Obstacle,
+            column_px: 0.0,
+            row_px: 0.0,
+        };
+        // 1 m ahead, and 1 m ahead 1 m to the left (45 degrees), plus a nearer one in the same
+        // beam as the first and one outside the field of view.
+        let lanes = [lane(1.0, 0.0), lane(1.0, 1.0), lane(0.5, 0.001), lane(-1.0, 0.0)];
+        let (start, end, ranges) = lanes_scan(&lanes, 100f64.to_radians());
+        assert_eq!(ranges.len(), 200);
+        let step = (end - start) / (ranges.len() - 1) as f64;
+        assert!((step - LANE_SCAN_STEP_RAD).abs() < 1e-12);
+        let hits: Vec<(f64, f64)> = ranges
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| **r > 0.0)
+            .map(|(k, r)| (start + k as f64 * step, *r))
+            .collect();
+        assert_eq!(hits.len(), 2, "{hits:?}");
+        assert!(
+            hits[0].0.abs() <= step / 2.0 && (hits[0].1 - 0.5).abs() < 1e-5,
+            "{hits:?}"
+        );
+        // 45 degrees lies on a beam edge: either neighbour is right.
+        assert!((hits[1].0 - std::f64::consts::FRAC_PI_4).abs() <= step / 2.0 + 1e-9);
+        assert!((hits[1].1 - 2f64.sqrt()).abs() < 1e-12);
+    }
 
     #[test]
     fn stamps_round_to_nanoseconds_and_reject_bad_values() {

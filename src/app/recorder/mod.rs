@@ -27,7 +27,9 @@
 pub mod convert;
 pub mod read;
 pub mod schema;
+pub mod session;
 pub mod synth;
+pub mod tap;
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -101,6 +103,11 @@ pub struct RecorderParams {
     pub fsync: bool,
     /// zstd compression level (1 fastest .. 19 smallest).
     pub zstd_level: u32,
+    /// Record every depth frame the control loop decides on, at full resolution as `32FC1`
+    /// (overrides `depth_rate_hz`, `depth_downsample` and `depth_encoding`). This is what
+    /// `dpoom replay --rerun` needs to run MORP again bit for bit; it costs ~1.6 MB of JSON per
+    /// 848x480 frame before compression (`dpoom run --record-depth full`).
+    pub depth_full: bool,
 }
 
 impl Default for RecorderParams {
@@ -116,6 +123,7 @@ impl Default for RecorderParams {
             flush_interval_s: 0.5,
             fsync: true,
             zstd_level: 3,
+            depth_full: false,
         }
     }
 }
@@ -576,6 +584,7 @@ impl Recorder {
         }
         let state = json!({
             "timestamp": ts,
+            "stamp_s": t.stamp_s,
             "pose": convert::pose2_value(&t.pose),
             "true_pose": t.true_pose.as_ref().map(convert::pose2_value),
             "velocity": convert::velocity_value(&t.velocity),
@@ -682,17 +691,27 @@ impl Recorder {
         self.flush_if_due(Instant::now())
     }
 
-    /// Records a depth frame if `depth_rate_hz` allows, downsampled, with its calibration.
-    /// Returns whether it was written.
+    /// Whether a depth frame stamped `stamp_s` would be recorded now (so a caller can skip
+    /// copying frames that [`Self::write_depth`] would throttle away).
+    pub fn depth_due(params: &RecorderParams, last_depth_s: Option<f64>, stamp_s: f64) -> bool {
+        params.depth_full || (params.depth_rate_hz > 0.0 && Self::due(last_depth_s, stamp_s, params.depth_rate_hz))
+    }
+
+    /// Records a depth frame if `depth_rate_hz` allows, downsampled, with its calibration (every
+    /// frame at full resolution as `32FC1` with `depth_full`). Returns whether it was written.
     pub fn write_depth(&mut self, frame: &DepthFrame) -> Result<bool, RecorderError> {
         self.camera_mount = Some(frame.mount);
-        if self.params.depth_rate_hz <= 0.0 || !Self::due(self.last_depth_s, frame.stamp_s, self.params.depth_rate_hz) {
+        if !Self::depth_due(&self.params, self.last_depth_s, frame.stamp_s) {
             return Ok(false);
         }
         let ns = self.stamp("depth frame", frame.stamp_s)?;
         let ts = Time::from_ns(ns);
-        let f = self.params.depth_downsample;
-        let img = convert::depth_message(ts, &frame.image, f, self.params.depth_encoding);
+        let (f, encoding) = if self.params.depth_full {
+            (1, DepthEncoding::F32)
+        } else {
+            (self.params.depth_downsample, self.params.depth_encoding)
+        };
+        let img = convert::depth_message(ts, &frame.image, f, encoding);
         self.put(Topic::Depth, ns, &img)?;
         self.put(
             Topic::DepthCalibration,
@@ -857,7 +876,9 @@ pub enum RecordMsg {
         stamp_s: f64,
         odom_from_base: Pose2,
     },
-    Depth(Box<DepthFrame>),
+    /// Shared with whoever else holds the frame (the console's frame channel), so queueing it
+    /// costs no copy.
+    Depth(Arc<DepthFrame>),
     Wheels(WheelTicks),
     Imu(ImuSample),
     Command {

@@ -353,6 +353,7 @@ pub fn schema_json(schema_name: &str) -> Option<Value> {
              time it is one imitation-learning sample",
             json!({
                 "timestamp": time(),
+                "stamp_s": {"type": "number"},
                 "pose": pose2(),
                 "true_pose": nullable(pose2()),
                 "velocity": velocity(),

@@ -21,6 +21,27 @@ pub enum SpeedTarget {
     Angular,
 }
 
+/// What the replay keys do (see [`crate::app::replay::ReplayClock`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReplayAction {
+    TogglePlay,
+    /// Seek by seconds (negative: back).
+    SeekBy(f64),
+    /// Step by navigation states (negative: back); pauses.
+    Step(i32),
+    Speed {
+        faster: bool,
+    },
+    Start,
+    End,
+    /// Jump to the next bookmark (or back to the previous one).
+    Bookmark {
+        forward: bool,
+    },
+    /// Type a time to jump to.
+    OpenSeekInput,
+}
+
 #[derive(Debug, Clone)]
 pub enum Action {
     /// Engage the e-stop, or (when engaged) ask to release it.
@@ -92,6 +113,8 @@ pub enum Action {
         rows: u16,
     },
     Telemetry(Arc<Telemetry>),
+    /// Replay mode only.
+    Replay(ReplayAction),
     /// The robot side's telemetry channel closed.
     LinkClosed,
     Log(LogLine),

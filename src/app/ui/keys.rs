@@ -1,6 +1,10 @@
 //! The key map: one table ([`BINDINGS`]) that both [`key_to_action`] and the help overlay read,
 //! so the help cannot drift from what the keys do.
 //!
+//! In replay mode (`dpoom replay`) the replay keys come first when no overlay is open (Space
+//! plays and pauses there: there is no robot to stop), and [`super::update::update`] refuses
+//! every key that would command a robot.
+//!
 //! Lookup order: always-on keys (Space = e-stop, Ctrl-C = quit) first, then the open overlay's
 //! keys (nothing else while an overlay is open), then the map cursor's keys (exclusive while
 //! placing a goal or pose), then teleop keys (in teleop mode), then the focused pane's keys, then
@@ -9,12 +13,13 @@
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
-use super::action::{Action, Motion, SpeedTarget};
+use super::action::{Action, Motion, ReplayAction, SpeedTarget};
 use super::state::{Mode, Overlay, Pane, UiState};
 
 /// Where a binding applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Context {
+    Replay,
     Always,
     Normal,
     Teleop,
@@ -26,7 +31,8 @@ pub enum Context {
 }
 
 impl Context {
-    pub const ALL: [Context; 8] = [
+    pub const ALL: [Context; 9] = [
+        Context::Replay,
         Context::Always,
         Context::Normal,
         Context::Teleop,
@@ -39,6 +45,7 @@ impl Context {
 
     pub fn title(self) -> &'static str {
         match self {
+            Context::Replay => "Replay (dpoom replay; robot keys are off)",
             Context::Always => "Always (also in dialogs and text fields)",
             Context::Normal => "Normal",
             Context::Teleop => "Teleop mode (t; letters drive, other keys as normal)",
@@ -111,6 +118,7 @@ fn code_label(c: KeyCode) -> String {
         KeyCode::PageUp => "PgUp".into(),
         KeyCode::PageDown => "PgDn".into(),
         KeyCode::End => "End".into(),
+        KeyCode::Home => "Home".into(),
         other => format!("{other:?}"),
     }
 }
@@ -144,8 +152,97 @@ fn char_of(key: &KeyEvent) -> Action {
 use KeyCode::{Down, Left, Right, Up};
 use KeyPat::{Char as C, Code, Ctrl, Shift};
 
+const fn rp(a: ReplayAction) -> Action {
+    Action::Replay(a)
+}
+
 /// The whole key map.
 pub static BINDINGS: &[Binding] = &[
+    // Replay (before Always: Space plays and pauses a recording).
+    Binding {
+        context: Context::Replay,
+        keys: &[C(' ')],
+        help: "play / pause",
+        action: |_| rp(ReplayAction::TogglePlay),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Code(Left)],
+        help: "back 5 s",
+        action: |_| rp(ReplayAction::SeekBy(-5.0)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Code(Right)],
+        help: "forward 5 s",
+        action: |_| rp(ReplayAction::SeekBy(5.0)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Shift(Left)],
+        help: "back 30 s",
+        action: |_| rp(ReplayAction::SeekBy(-30.0)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Shift(Right)],
+        help: "forward 30 s",
+        action: |_| rp(ReplayAction::SeekBy(30.0)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C(',')],
+        help: "step one decision back (pauses)",
+        action: |_| rp(ReplayAction::Step(-1)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C('.')],
+        help: "step one decision forward (pauses)",
+        action: |_| rp(ReplayAction::Step(1)),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C('[')],
+        help: "slower (0.25x .. 8x)",
+        action: |_| rp(ReplayAction::Speed { faster: false }),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C(']')],
+        help: "faster (0.25x .. 8x)",
+        action: |_| rp(ReplayAction::Speed { faster: true }),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Code(KeyCode::Home)],
+        help: "jump to the start",
+        action: |_| rp(ReplayAction::Start),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[Code(KeyCode::End)],
+        help: "jump to the end",
+        action: |_| rp(ReplayAction::End),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C('n')],
+        help: "next bookmark",
+        action: |_| rp(ReplayAction::Bookmark { forward: true }),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C('N')],
+        help: "previous bookmark",
+        action: |_| rp(ReplayAction::Bookmark { forward: false }),
+    },
+    Binding {
+        context: Context::Replay,
+        keys: &[C('T')],
+        help: "type a time to jump to (12.5, +5, -5, 1:30)",
+        action: |_| rp(ReplayAction::OpenSeekInput),
+    },
     // Always.
     Binding {
         context: Context::Always,
@@ -596,7 +693,11 @@ fn lookup(context: Context, key: &KeyEvent) -> Option<Action> {
 
 /// The contexts that are live for a state, in lookup order.
 pub fn active_contexts(state: &UiState) -> Vec<Context> {
-    let mut out = vec![Context::Always];
+    let mut out = Vec::with_capacity(4);
+    if state.replay.is_some() && state.overlay == Overlay::None {
+        out.push(Context::Replay);
+    }
+    out.push(Context::Always);
     match state.overlay {
         Overlay::Help { .. } => out.push(Context::Help),
         Overlay::Confirm(_) => out.push(Context::Confirm),
@@ -684,6 +785,73 @@ mod tests {
         assert!(Code(KeyCode::BackTab).matches(&press(KeyCode::BackTab, KeyModifiers::SHIFT)));
     }
 
+    fn replay_state() -> UiState {
+        use crate::app::replay::ReplayClock;
+        use crate::app::telemetry::Telemetry;
+        let mut s = UiState::new(
+            crate::app::ui::state::ConsoleConfig::default(),
+            crate::app::ui::theme::ColorMode::None,
+            std::sync::Arc::new(Telemetry::empty("test")),
+        );
+        s.replay = Some(crate::app::ui::state::ReplayState {
+            clock: ReplayClock::new(0, 10_000_000_000, vec![]),
+            file: "x.mcap".into(),
+            bookmarks: vec![],
+        });
+        s
+    }
+
+    fn act(s: &UiState, code: KeyCode, mods: KeyModifiers) -> Option<Action> {
+        key_to_action(press(code, mods), s)
+    }
+
+    #[test]
+    fn replay_keys_shadow_the_robot_keys_only_in_replay_mode() {
+        let mut s = replay_state();
+        let none = KeyModifiers::NONE;
+        let is = |a: Option<Action>, want: ReplayAction| matches!(a, Some(Action::Replay(r)) if r == want);
+        assert!(is(act(&s, KeyCode::Char(' '), none), ReplayAction::TogglePlay));
+        assert!(is(act(&s, Right, none), ReplayAction::SeekBy(5.0)));
+        assert!(is(act(&s, Left, none), ReplayAction::SeekBy(-5.0)));
+        assert!(is(act(&s, Left, KeyModifiers::SHIFT), ReplayAction::SeekBy(-30.0)));
+        assert!(is(act(&s, KeyCode::Char('.'), none), ReplayAction::Step(1)));
+        assert!(is(act(&s, KeyCode::Char(','), none), ReplayAction::Step(-1)));
+        assert!(is(
+            act(&s, KeyCode::Char(']'), none),
+            ReplayAction::Speed { faster: true }
+        ));
+        assert!(is(
+            act(&s, KeyCode::Char('['), none),
+            ReplayAction::Speed { faster: false }
+        ));
+        assert!(is(
+            act(&s, KeyCode::Char('T'), KeyModifiers::SHIFT),
+            ReplayAction::OpenSeekInput
+        ));
+        assert!(is(act(&s, KeyCode::Home, none), ReplayAction::Start));
+        // View keys still work; Ctrl-C still quits.
+        assert!(matches!(
+            act(&s, KeyCode::Char('+'), none),
+            Some(Action::Zoom { zoom_in: true })
+        ));
+        assert!(matches!(
+            act(&s, KeyCode::Char('c'), KeyModifiers::CONTROL),
+            Some(Action::QuitNow)
+        ));
+        // In a text field Space is not play/pause.
+        s.overlay = Overlay::Input(crate::app::ui::state::TextInput::new(
+            crate::app::ui::state::InputPurpose::SeekTime,
+            String::new(),
+        ));
+        assert!(matches!(act(&s, KeyCode::Char(' '), none), Some(Action::EStop)));
+        // Outside replay mode the same keys are the console's.
+        let mut live = replay_state();
+        live.replay = None;
+        assert!(matches!(act(&live, KeyCode::Char(' '), none), Some(Action::EStop)));
+        assert!(matches!(act(&live, KeyCode::Char(']'), none), Some(Action::MaxStep(1))));
+        assert!(matches!(act(&live, Right, none), Some(Action::Pan { dx: 1, dy: 0 })));
+    }
+
     #[test]
     fn help_rows_name_every_binding() {
         let total: usize = Context::ALL.iter().map(|c| help_rows(*c).len()).sum();
@@ -691,5 +859,18 @@ mod tests {
         let normal = help_rows(Context::Normal);
         assert!(normal.iter().any(|(k, _)| k == "1..9"));
         assert!(normal.iter().any(|(k, h)| k == "Q" && h.contains("quit")));
+        let replay = help_rows(Context::Replay);
+        for (k, what) in [
+            ("Space", "play"),
+            ("→", "forward 5 s"),
+            (".", "step"),
+            ("]", "faster"),
+            ("T", "time"),
+        ] {
+            assert!(
+                replay.iter().any(|(key, h)| key == k && h.contains(what)),
+                "{k} {what}: {replay:?}"
+            );
+        }
     }
 }

@@ -252,13 +252,36 @@ fn render_status(state: &UiState, area: Rect, frame: &mut Frame) {
         crate::app::telemetry::Blocker::None | crate::app::telemetry::Blocker::GoalReached => th.fg(Role::Good),
         _ => th.alert(Role::Warn),
     };
-    let l2 = Line::from(vec![
+    let mut l2 = Vec::new();
+    if let Some(r) = &state.replay {
+        l2.extend(replay_status(r, th));
+    }
+    l2.extend([
         mode,
         Span::styled(" why: ", th.fg(Role::Dim)),
         Span::styled(t.blocker.describe(), blocker_style),
         Span::styled(format!("  [{}]", t.backend), th.fg(Role::Dim)),
     ]);
-    frame.render_widget(Paragraph::new(vec![Line::from(l1), l2]), area);
+    frame.render_widget(Paragraph::new(vec![Line::from(l1), Line::from(l2)]), area);
+}
+
+/// The replay-mode status: `REPLAY ▶ 2x  12.34/56.78 s  file`.
+pub fn replay_status(r: &super::state::ReplayState, th: &super::theme::Theme) -> Vec<Span<'static>> {
+    let c = &r.clock;
+    let icon = if c.playing() { "▶" } else { "⏸" };
+    vec![
+        Span::styled(format!(" REPLAY {icon} "), th.badge(Role::Accent)),
+        Span::styled(
+            format!(
+                " {}x  {:.2}/{:.2} s  {} ",
+                c.speed(),
+                c.position_s(),
+                c.duration_s(),
+                r.file
+            ),
+            th.fg(Role::Accent),
+        ),
+    ]
 }
 
 fn render_hint(state: &UiState, area: Rect, frame: &mut Frame) {
@@ -276,6 +299,9 @@ fn render_hint(state: &UiState, area: Rect, frame: &mut Frame) {
         ))
     } else {
         let text = match state.mode {
+            Mode::Normal if state.replay.is_some() => {
+                "Space:play/pause  ←→:±5 s  , .:step  [ ]:speed  T:time  n/N:bookmark  ?:help  Q:quit".to_string()
+            }
             Mode::Normal => {
                 "?:help  Space:e-stop  t:teleop  g/G:goal  p/P:pose  C:cancel  Tab:pane  Q:quit".to_string()
             }

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use super::theme::{ColorMode, Theme};
+use crate::app::replay::ReplayClock;
 use crate::app::telemetry::{LocalPolicyKind, LogLevel, LogLine, SlamMode, Telemetry};
 use crate::config::{check_count, check_positive, check_range, ConfigError};
 use crate::hw::VelocityCommand;
@@ -203,6 +204,8 @@ pub enum InputPurpose {
     InitialPose,
     Bookmark,
     LogFilter,
+    /// Replay: a time to jump to.
+    SeekTime,
 }
 
 impl InputPurpose {
@@ -212,6 +215,7 @@ impl InputPurpose {
             InputPurpose::InitialPose => "initial pose x_m,y_m[,yaw_deg]",
             InputPurpose::Bookmark => "bookmark note",
             InputPurpose::LogFilter => "log filter (empty = all)",
+            InputPurpose::SeekTime => "jump to: seconds from the start, +/-seconds, or m:ss",
         }
     }
 }
@@ -347,6 +351,16 @@ pub struct Pending<T> {
     pub since_s: f64,
 }
 
+/// Replay mode (`dpoom replay`): the clock over the recording and what the status line names.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayState {
+    pub clock: ReplayClock,
+    /// The recording's file name.
+    pub file: String,
+    /// Bookmarks: log time (ns) and note, in time order.
+    pub bookmarks: Vec<(u64, String)>,
+}
+
 /// Everything the console knows.
 #[derive(Debug, Clone)]
 pub struct UiState {
@@ -376,6 +390,8 @@ pub struct UiState {
     pub dirty: bool,
     /// Terminal size as last reported (columns, rows).
     pub size: (u16, u16),
+    /// Set when the console shows a recording instead of a robot: the robot keys are off.
+    pub replay: Option<ReplayState>,
 }
 
 impl UiState {
@@ -409,6 +425,7 @@ impl UiState {
             quit: false,
             dirty: true,
             size: (0, 0),
+            replay: None,
         }
     }
 
@@ -443,6 +460,10 @@ impl UiState {
     }
 
     pub fn telemetry_stale(&self) -> bool {
+        // A replay's telemetry is as old as the recording says, never stale.
+        if self.replay.is_some() {
+            return false;
+        }
         self.link_closed || self.telemetry_age_s().is_none_or(|a| a > self.config.telemetry_stale_s)
     }
 }

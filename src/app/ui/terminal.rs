@@ -28,9 +28,10 @@ use tokio::sync::{mpsc, watch};
 use super::action::Action;
 use super::keys::key_to_action;
 use super::render::render;
-use super::state::{ConsoleConfig, UiState};
+use super::state::{ConsoleConfig, ReplayState, UiState};
 use super::theme::ColorMode;
 use super::update::update;
+use crate::app::replay::{ReplayClock, Timeline};
 use crate::app::telemetry::{Command, LogLevel, LogLine, Telemetry};
 
 /// How the console is set up (the lead builds it from `[console]` and `--color`).
@@ -81,6 +82,7 @@ pub async fn event_loop<B, S>(
     state: &mut UiState,
     telemetry_rx: &mut watch::Receiver<Arc<Telemetry>>,
     cmd_tx: &mpsc::Sender<Command>,
+    log_rx: &mut mpsc::Receiver<LogLine>,
     mut shutdown: Pin<&mut (dyn Future<Output = &'static str> + Send)>,
     clock: &dyn Fn() -> f64,
 ) -> anyhow::Result<ExitReason>
@@ -101,6 +103,7 @@ where
         clock(),
     );
     let mut telemetry_open = true;
+    let mut logs_open = true;
     let mut last_draw_s: Option<f64> = None;
     loop {
         // Biased: a signal first, then the operator's keys (the e-stop must not wait behind a
@@ -121,6 +124,13 @@ where
                 Err(_) => {
                     telemetry_open = false;
                     Some(Action::LinkClosed)
+                }
+            },
+            line = log_rx.recv(), if logs_open => match line {
+                Some(l) => Some(Action::Log(l)),
+                None => {
+                    logs_open = false;
+                    None
                 }
             },
             _ = tick.tick() => Some(Action::Tick),
@@ -144,6 +154,153 @@ where
             last_draw_s = Some(now);
         }
     }
+}
+
+/// Shows the recording's telemetry at the clock's position, and the log lines up to it.
+/// `shown` is the position last shown (`None`: nothing yet).
+fn show_replay_position(state: &mut UiState, tl: &Timeline, shown: &mut Option<u64>, now_s: f64) {
+    let Some(pos) = state.replay.as_ref().map(|r| r.clock.position_ns()) else {
+        return;
+    };
+    if *shown == Some(pos) {
+        return;
+    }
+    match *shown {
+        Some(prev) if pos > prev => {
+            for line in tl.logs_between(Some(prev), pos) {
+                update(state, Action::Log(line), now_s);
+            }
+        }
+        _ => {
+            // Backwards (or the first time): the log as it stood at `pos`.
+            state.log.lines.clear();
+            state.log.scroll = 0;
+            for line in tl.logs_between(None, pos) {
+                state.log.push(line);
+            }
+        }
+    }
+    update(state, Action::Telemetry(Arc::new(tl.telemetry_at(pos))), now_s);
+    *shown = Some(pos);
+}
+
+/// The replay's loop: like [`event_loop`] with the recording as the robot side. Keys move the
+/// [`crate::app::replay::ReplayClock`] in `state.replay` (which must be set); every tick
+/// advances it by the wall time passed and shows the telemetry at its position. Commands that
+/// `update` returns are dropped: there is no robot (and `update` refuses the robot keys).
+pub async fn replay_loop<B, S>(
+    terminal: &mut Terminal<B>,
+    events: &mut S,
+    state: &mut UiState,
+    tl: &Timeline,
+    mut shutdown: Pin<&mut (dyn Future<Output = &'static str> + Send)>,
+    clock: &dyn Fn() -> f64,
+) -> anyhow::Result<ExitReason>
+where
+    B: Backend,
+    S: Stream<Item = io::Result<Event>> + Unpin,
+{
+    anyhow::ensure!(state.replay.is_some(), "replay_loop needs a replay state");
+    let frame_s = 1.0 / state.config.max_fps;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(frame_s));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let size = terminal.size().context("cannot read the terminal size")?;
+    let mut last_wall_s = clock();
+    update(
+        state,
+        Action::Resize {
+            cols: size.width,
+            rows: size.height,
+        },
+        last_wall_s,
+    );
+    let mut shown = None;
+    show_replay_position(state, tl, &mut shown, last_wall_s);
+    let mut last_draw_s: Option<f64> = None;
+    loop {
+        let action = tokio::select! {
+            biased;
+            name = shutdown.as_mut() => return Ok(ExitReason::Signal(name)),
+            ev = next_event(events) => match ev {
+                Some(Ok(Event::Key(k))) => key_to_action(k, state),
+                Some(Ok(Event::Resize(cols, rows))) => Some(Action::Resize { cols, rows }),
+                Some(Ok(Event::Paste(text))) => Some(Action::InputPaste(text)),
+                Some(Ok(_)) => None,
+                Some(Err(e)) => return Err(e).context("reading terminal input"),
+                None => return Ok(ExitReason::InputClosed),
+            },
+            _ = tick.tick() => Some(Action::Tick),
+        };
+        let now = clock();
+        if let Some(action) = action {
+            let resized = matches!(action, Action::Resize { .. });
+            // No robot: whatever commands come back have nowhere to go.
+            let _ = update(state, action, now);
+            if resized {
+                terminal.autoresize().context("resizing the terminal")?;
+            }
+        }
+        if state.quit {
+            return Ok(ExitReason::Quit);
+        }
+        if let Some(r) = state.replay.as_mut() {
+            if r.clock.advance(now - last_wall_s) {
+                state.dirty = true;
+            }
+        }
+        last_wall_s = now;
+        show_replay_position(state, tl, &mut shown, now);
+        if state.dirty && last_draw_s.is_none_or(|t| now - t >= frame_s) {
+            terminal.draw(|f| render(state, f)).context("drawing the replay")?;
+            state.dirty = false;
+            last_draw_s = Some(now);
+        }
+    }
+}
+
+/// Runs `dpoom replay` on this process's terminal until the operator quits or a signal arrives.
+pub async fn run_replay(opts: ConsoleOptions, tl: Arc<Timeline>) -> anyhow::Result<()> {
+    use tokio::signal::unix::{signal, SignalKind};
+    opts.config.validate()?;
+    let start = Instant::now();
+    let clock = move || start.elapsed().as_secs_f64();
+    let mut state = UiState::new(opts.config.clone(), opts.color, Arc::new(tl.telemetry_at(tl.start_ns)));
+    state.replay = Some(ReplayState {
+        clock: ReplayClock::new(tl.start_ns, tl.end_ns, tl.step_times()),
+        file: std::path::Path::new(&tl.file)
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| tl.file.clone()),
+        bookmarks: tl.bookmarks.iter().map(|b| (b.log_time_ns, b.text.clone())).collect(),
+    });
+    let mut hup = signal(SignalKind::hangup()).context("installing the SIGHUP handler")?;
+    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let shutdown = async move {
+        tokio::select! {
+            _ = hup.recv() => "SIGHUP",
+            _ = term.recv() => "SIGTERM",
+            _ = int.recv() => "SIGINT",
+        }
+    };
+    let mut shutdown = std::pin::pin!(shutdown);
+    // A panic must not leave the terminal raw; there is no robot to stop.
+    let previous: Arc<PanicHook> = Arc::new(std::panic::take_hook());
+    let prev = previous.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        restore_terminal();
+        prev(info);
+    }));
+    let result = async {
+        let _guard = TerminalGuard::enter()?;
+        let mut terminal = Terminal::new(CrosstermBackend::new(io::stdout())).context("opening the terminal")?;
+        terminal.clear().context("clearing the terminal")?;
+        let mut events = EventStream::new();
+        replay_loop(&mut terminal, &mut events, &mut state, &tl, shutdown.as_mut(), &clock).await
+    }
+    .await;
+    uninstall_panic_hook(previous);
+    result.map(|_| ())
 }
 
 fn restore_terminal() {
@@ -212,6 +369,7 @@ pub async fn run_console(
     opts: ConsoleOptions,
     mut telemetry_rx: watch::Receiver<Arc<Telemetry>>,
     cmd_tx: mpsc::Sender<Command>,
+    mut log_rx: mpsc::Receiver<LogLine>,
 ) -> anyhow::Result<()> {
     use tokio::signal::unix::{signal, SignalKind};
     opts.config.validate()?;
@@ -244,6 +402,7 @@ pub async fn run_console(
             &mut state,
             &mut telemetry_rx,
             &cmd_tx,
+            &mut log_rx,
             shutdown.as_mut(),
             &clock,
         )
@@ -311,6 +470,14 @@ mod tests {
         rt.block_on(async move {
             let (ttx, mut trx) = watch::channel(Arc::new(Telemetry::empty("test")));
             let (ctx, mut crx) = mpsc::channel(16);
+            let (ltx, mut lrx) = mpsc::channel(16);
+            ltx.send(LogLine {
+                stamp_s: 0.0,
+                level: LogLevel::Warn,
+                text: "from the robot side".into(),
+            })
+            .await
+            .unwrap();
             ttx.send(Arc::new(telemetry)).unwrap();
             let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
             let mut state = UiState::new(
@@ -328,6 +495,7 @@ mod tests {
                 &mut state,
                 &mut trx,
                 &ctx,
+                &mut lrx,
                 never.as_mut(),
                 &clock,
             )
@@ -368,7 +536,7 @@ mod tests {
         let mut t = Telemetry::empty("scripted");
         t.blocker = crate::app::telemetry::Blocker::Blocked;
         t.max_step_mm = 40.0;
-        let (r, cmds, state) = run(vec![None, Some(key(']')), Some(key('Q')), Some(key('y'))], t);
+        let (r, cmds, state) = run(vec![None, None, Some(key(']')), Some(key('Q')), Some(key('y'))], t);
         assert_eq!(r.unwrap(), ExitReason::Quit);
         assert_eq!(state.telemetry.blocker, crate::app::telemetry::Blocker::Blocked);
         assert!(state.last_telemetry_s.is_some());
@@ -379,6 +547,10 @@ mod tests {
             .any(|l| l.text == "blocked: every lane ahead is closed"));
         // The step key used the new telemetry's value.
         assert_eq!(cmds[0], Command::SetMaxStepMm(45.0));
+        assert!(
+            state.log.lines.iter().any(|l| l.text == "from the robot side"),
+            "robot-side log lines reach the log pane"
+        );
     }
 
     #[test]
@@ -397,6 +569,7 @@ mod tests {
         let r = rt.block_on(async {
             let (_ttx, mut trx) = watch::channel(Arc::new(Telemetry::empty("test")));
             let (ctx, _crx) = mpsc::channel(4);
+            let (_ltx, mut lrx) = mpsc::channel::<LogLine>(4);
             let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
             let mut state = UiState::new(
                 ConsoleConfig::default(),
@@ -411,12 +584,79 @@ mod tests {
                 &mut state,
                 &mut trx,
                 &ctx,
+                &mut lrx,
                 never.as_mut(),
                 &clock,
             )
             .await
         });
         assert_eq!(r.unwrap(), ExitReason::InputClosed);
+    }
+
+    #[test]
+    fn replay_loop_shows_the_recording_and_steps_through_it() {
+        use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
+        let dir = tempfile::tempdir().unwrap();
+        let params = RecorderParams {
+            fsync: false,
+            ..RecorderParams::default()
+        };
+        let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).unwrap();
+        let poses = synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
+        let path = rec.path().to_path_buf();
+        rec.finish().unwrap();
+        let tl = Timeline::load(&path, true).unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .unwrap();
+        let (r, state, screen) = rt.block_on(async {
+            let mut terminal = Terminal::new(TestBackend::new(100, 30)).unwrap();
+            let mut state = UiState::new(
+                ConsoleConfig::default(),
+                ColorMode::None,
+                Arc::new(Telemetry::empty("t")),
+            );
+            state.replay = Some(ReplayState {
+                clock: ReplayClock::new(tl.start_ns, tl.end_ns, tl.step_times()),
+                file: "synth.mcap".into(),
+                bookmarks: vec![],
+            });
+            // Five steps forward, one back, then quit (y confirms).
+            let keys = vec![
+                Some(key('.')),
+                Some(key('.')),
+                Some(key('.')),
+                Some(key('.')),
+                Some(key('.')),
+                Some(key(',')),
+                None,
+                Some(key('Q')),
+                Some(key('y')),
+            ];
+            let mut never = std::pin::pin!(std::future::pending::<&'static str>());
+            let clock = || 0.0;
+            let r = replay_loop(
+                &mut terminal,
+                &mut Script(keys.into()),
+                &mut state,
+                &tl,
+                never.as_mut(),
+                &clock,
+            )
+            .await;
+            let screen = buffer_lines(terminal.backend().buffer()).join("\n");
+            (r, state, screen)
+        });
+        assert_eq!(r.unwrap(), ExitReason::Quit);
+        // The synthetic log starts at 0 with a state every 50 ms from 50 ms: four steps from
+        // the start land on the fourth state.
+        assert_eq!(state.telemetry.pose, poses[3]);
+        assert!(screen.contains("REPLAY") && screen.contains("synth.mcap"), "{screen}");
+        assert!(
+            state.log.lines.iter().any(|l| l.text == "session start"),
+            "the recorded log line is in the log pane"
+        );
     }
 
     #[test]
@@ -428,6 +668,7 @@ mod tests {
         let r = rt.block_on(async {
             let (_ttx, mut trx) = watch::channel(Arc::new(Telemetry::empty("test")));
             let (ctx, _crx) = mpsc::channel(4);
+            let (_ltx, mut lrx) = mpsc::channel::<LogLine>(4);
             let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
             let mut state = UiState::new(
                 ConsoleConfig::default(),
@@ -445,6 +686,7 @@ mod tests {
                 &mut state,
                 &mut trx,
                 &ctx,
+                &mut lrx,
                 sig.as_mut(),
                 &clock,
             )

@@ -8,7 +8,7 @@
 
 use thiserror::Error;
 
-use super::action::{Action, Motion, SpeedTarget};
+use super::action::{Action, Motion, ReplayAction, SpeedTarget};
 use super::state::{
     policy_label, slam_label, ConfirmKind, Flash, InputPurpose, MapView, Mode, Overlay, Pending, PlaceTarget,
     TextInput, UiState,
@@ -215,6 +215,118 @@ fn submit_input(state: &mut UiState, input: TextInput) -> Vec<Command> {
             state.overlay = Overlay::None;
             Vec::new()
         }
+        InputPurpose::SeekTime => {
+            let Some(r) = state.replay.as_mut() else {
+                state.overlay = Overlay::None;
+                return Vec::new();
+            };
+            match crate::app::replay::parse_seek_text(&input.text, r.clock.position_s()) {
+                Ok(t) => {
+                    r.clock.seek_to(t);
+                    let at = r.clock.position_s();
+                    state.overlay = Overlay::None;
+                    flash(state, format!("at {at:.2} s"), false);
+                    Vec::new()
+                }
+                Err(e) => retry(state, input, e),
+            }
+        }
+    }
+}
+
+/// Whether an action would command a robot (refused in replay mode).
+fn commands_robot(action: &Action) -> bool {
+    matches!(
+        action,
+        Action::EStop
+            | Action::ToggleTeleop
+            | Action::Teleop(_)
+            | Action::SpeedStep { .. }
+            | Action::StartPlaceGoal
+            | Action::StartPlacePose
+            | Action::OpenGoalInput
+            | Action::OpenPoseInput
+            | Action::OpenBookmark
+            | Action::CancelGoal
+            | Action::Waypoint(_)
+            | Action::ToggleLocalPolicy
+            | Action::ToggleSlamMode
+            | Action::MaxStep(_)
+            | Action::ToggleRecording
+    )
+}
+
+fn replay_action(state: &mut UiState, a: ReplayAction) {
+    let Some(r) = state.replay.as_mut() else {
+        return;
+    };
+    let c = &mut r.clock;
+    let msg = match a {
+        ReplayAction::TogglePlay => {
+            c.toggle_play();
+            None
+        }
+        ReplayAction::SeekBy(d) => {
+            c.seek_by(d);
+            None
+        }
+        ReplayAction::Step(n) => {
+            if !c.step(n) {
+                Some(
+                    if n > 0 {
+                        "no later decision"
+                    } else {
+                        "no earlier decision"
+                    }
+                    .to_string(),
+                )
+            } else {
+                None
+            }
+        }
+        ReplayAction::Speed { faster } => {
+            c.change_speed(faster);
+            Some(format!("speed {}x", c.speed()))
+        }
+        ReplayAction::Start => {
+            c.seek_start();
+            None
+        }
+        ReplayAction::End => {
+            c.seek_end();
+            None
+        }
+        ReplayAction::Bookmark { forward } => {
+            let pos = c.position_ns();
+            // A bookmark counts as passed once the position is on it.
+            let found = if forward {
+                r.bookmarks.iter().find(|(t, _)| *t > pos)
+            } else {
+                r.bookmarks.iter().rev().find(|(t, _)| *t < pos)
+            };
+            match found {
+                Some((t, text)) => {
+                    let offset = (t.saturating_sub(c.start_ns())) as f64 * 1e-9;
+                    c.seek_to(offset);
+                    Some(format!("bookmark \"{text}\" at {offset:.2} s"))
+                }
+                None => Some(
+                    if forward {
+                        "no later bookmark"
+                    } else {
+                        "no earlier bookmark"
+                    }
+                    .to_string(),
+                ),
+            }
+        }
+        ReplayAction::OpenSeekInput => {
+            open_input(state, InputPurpose::SeekTime);
+            None
+        }
+    };
+    if let Some(m) = msg {
+        flash(state, m, false);
     }
 }
 
@@ -288,7 +400,13 @@ pub fn update(state: &mut UiState, action: Action, now_s: f64) -> Vec<Command> {
     state.now_s = now_s;
     let mut out = Vec::new();
     let mut dirty = true;
+    if state.replay.is_some() && commands_robot(&action) {
+        flash(state, "replay: there is no robot to command", true);
+        state.dirty = true;
+        return out;
+    }
     match action {
+        Action::Replay(a) => replay_action(state, a),
         Action::EStop => {
             if state.estop_engaged() {
                 if state.overlay == Overlay::Confirm(ConfirmKind::ReleaseEStop) {
@@ -1019,5 +1137,74 @@ mod tests {
         ch(&mut s, 'i');
         assert_eq!(ch(&mut s, 'g'), vec![Command::Teleop(VelocityCommand::STOP)]);
         assert_eq!(s.mode, Mode::Place(PlaceTarget::Goal));
+    }
+
+    fn replay_state() -> UiState {
+        let mut s = state();
+        let sec = 1_000_000_000u64;
+        s.replay = Some(crate::app::ui::state::ReplayState {
+            clock: crate::app::replay::ReplayClock::new(10 * sec, 40 * sec, (11..40).map(|k| k * sec).collect()),
+            file: "dpoom-x.mcap".into(),
+            bookmarks: vec![(15 * sec, "door".into()), (30 * sec, "stuck".into())],
+        });
+        s
+    }
+
+    fn pos(s: &UiState) -> f64 {
+        s.replay.as_ref().unwrap().clock.position_s()
+    }
+
+    #[test]
+    fn replay_keys_move_the_clock_and_robot_keys_send_nothing() {
+        let mut s = replay_state();
+        for c in ['t', 'g', 'G', 'p', 'C', '1', 'b', 's', 'r', 'B'] {
+            assert!(ch(&mut s, c).is_empty(), "{c} sent a command in replay");
+            assert_eq!(s.mode, Mode::Normal, "{c}");
+            assert_eq!(s.overlay, Overlay::None, "{c} opened something");
+        }
+        assert!(s.flash.as_ref().unwrap().text.contains("no robot"));
+        ch(&mut s, ' ');
+        assert!(s.replay.as_ref().unwrap().clock.playing());
+        ch(&mut s, ' ');
+        assert!(!s.replay.as_ref().unwrap().clock.playing());
+        key(&mut s, KeyCode::Right, KeyModifiers::NONE);
+        assert_eq!(pos(&s), 5.0);
+        key(&mut s, KeyCode::Left, KeyModifiers::SHIFT);
+        assert_eq!(pos(&s), 0.0);
+        ch(&mut s, '.');
+        ch(&mut s, '.');
+        assert_eq!(pos(&s), 2.0, "two steps of one-second decisions");
+        ch(&mut s, ',');
+        assert_eq!(pos(&s), 1.0);
+        ch(&mut s, ']');
+        assert_eq!(s.replay.as_ref().unwrap().clock.speed(), 2.0);
+        assert_eq!(s.flash.as_ref().unwrap().text, "speed 2x");
+        ch(&mut s, 'n');
+        assert_eq!(pos(&s), 5.0, "next bookmark");
+        ch(&mut s, 'n');
+        assert_eq!(pos(&s), 20.0);
+        ch(&mut s, 'n');
+        assert_eq!(s.flash.as_ref().unwrap().text, "no later bookmark");
+        ch(&mut s, 'N');
+        assert_eq!(pos(&s), 5.0);
+        // A typed time, with an inline error first.
+        ch(&mut s, 'T');
+        typed(&mut s, "x");
+        key(&mut s, KeyCode::Enter, KeyModifiers::NONE);
+        let Overlay::Input(i) = &s.overlay else {
+            panic!("input closed on an error")
+        };
+        assert!(i.error.as_deref().unwrap().contains('x'));
+        key(&mut s, KeyCode::Backspace, KeyModifiers::NONE);
+        typed(&mut s, "1:05");
+        key(&mut s, KeyCode::Enter, KeyModifiers::NONE);
+        assert_eq!(s.overlay, Overlay::None);
+        assert_eq!(pos(&s), 30.0, "clamped to the 30 s recording");
+        key(&mut s, KeyCode::Home, KeyModifiers::NONE);
+        assert_eq!(pos(&s), 0.0);
+        // Quitting still works.
+        ch(&mut s, 'Q');
+        ch(&mut s, 'y');
+        assert!(s.quit);
     }
 }
