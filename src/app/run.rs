@@ -223,7 +223,25 @@ pub fn start_recording(
     policy: Backpressure,
 ) -> anyhow::Result<RecordSink> {
     params.validate()?;
-    let meta = session_meta(cfg, backend, world, &[("seed", cfg.sim.seed.to_string())]);
+    // The flags may override the configured recorder (config_toml holds the file's values).
+    let depth = if params.depth_full {
+        "full (every decided frame, 32FC1)".to_string()
+    } else if params.depth_rate_hz > 0.0 {
+        format!(
+            "throttled ({} Hz, 1/{} size, {})",
+            params.depth_rate_hz,
+            params.depth_downsample,
+            params.depth_encoding.name()
+        )
+    } else {
+        "off".to_string()
+    };
+    let meta = session_meta(
+        cfg,
+        backend,
+        world,
+        &[("seed", cfg.sim.seed.to_string()), ("depth_recording", depth)],
+    );
     let sink = RecordSink::start(&params.dir, &meta, params, policy)
         .with_context(|| format!("starting the recording in {}", params.dir.display()))?;
     Ok(sink)

@@ -76,6 +76,8 @@ async fn next_event<S: Stream<Item = io::Result<Event>> + Unpin>(events: &mut S)
 }
 
 /// The loop: runs until quit, `shutdown` resolves (with a signal name), or input ends.
+// Each argument is one independent channel or handle the tests script separately.
+#[allow(clippy::too_many_arguments)]
 pub async fn event_loop<B, S>(
     terminal: &mut Terminal<B>,
     events: &mut S,
