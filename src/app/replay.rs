@@ -41,6 +41,8 @@ use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
 
 /// Width and height of the depth thumbnails the console's depth pane shows.
 pub const THUMBNAIL_PX: (usize, usize) = (80, 30);
+/// Shortest log-time gap between two depth frames decoded into thumbnails (4 Hz).
+pub const THUMBNAIL_PERIOD_NS: u64 = 250_000_000;
 
 // ---------------------------------------------------------------------------------------------
 // Decoding the recorded messages.
@@ -363,6 +365,7 @@ impl Timeline {
             ..Timeline::default()
         };
         // The depth pane's colour scale: the recorded camera's range (metadata comes first).
+        let mut last_thumb_ns: Option<u64> = None;
         let max_range_m = std::cell::Cell::new(crate::config::CameraConfig::default().max_range_m as f32);
         let end = read::scan(
             std::io::BufReader::with_capacity(256 * 1024, input),
@@ -384,7 +387,12 @@ impl Timeline {
                             .push((t, Arc::new(p.poses.iter().map(|q| q.to_pose2()).collect())));
                     }
                     Topic::Map => tl.maps.push((t, Arc::new(decode_grid(m.data).map_err(err)?))),
-                    Topic::Depth if thumbnails => {
+                    // At most THUMBNAIL_RATE_HZ: a full-rate recording would otherwise cost
+                    // minutes of decoding per hour of session for a pane the eye samples anyway.
+                    Topic::Depth
+                        if thumbnails && last_thumb_ns.is_none_or(|l: u64| t < l || t - l >= THUMBNAIL_PERIOD_NS) =>
+                    {
+                        last_thumb_ns = Some(t);
                         let (img, _) = decode_depth(m.data).map_err(err)?;
                         let (w, h) = THUMBNAIL_PX;
                         tl.depth.push((

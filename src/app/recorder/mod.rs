@@ -9,6 +9,11 @@
 //!   bounded channel, so the control loop only pays for a channel send.
 //! - [`read`]: a streaming reader that tolerates unfinished files, [`read::recover`] and
 //!   [`read::info`] (behind `dpoom log recover|info`).
+//! - [`session`]: the running stack's side: [`session::RecordSink`] (the recorder thread behind
+//!   a bounded channel; `try_send` and drop counting on real-time loops) and the session
+//!   metadata; [`tap`]: what the headless runner and the console's control task send per sensor
+//!   sample, frame, decision and operator command. `dpoom replay` reads the files back
+//!   ([`crate::app::replay`]).
 //!
 //! Channels and schemas are listed in [`schema::Topic`]. Message log time is the robot/sim clock
 //! in nanoseconds (the `stamp_s` of what is recorded), publish time equals log time.
