@@ -278,3 +278,86 @@ fn rerun_refuses_a_recording_without_full_rate_depth() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Drives the console on a pseudo-terminal (Python's `pty`, standard library) with `--record`:
+/// a typed bookmark, a goal, recording off and on again, then Ctrl-C. Two finished files must
+/// result, the first with the bookmark and the operator actions. Skips without Python.
+#[test]
+fn console_records_toggles_and_bookmarks() {
+    let py = std::env::var("DPOOM_PYTHON").unwrap_or_else(|_| "python3".into());
+    if Command::new(&py)
+        .args(["-c", "import pty"])
+        .output()
+        .map(|o| !o.status.success())
+        .unwrap_or(true)
+    {
+        eprintln!("skipping: no {py} with the pty module");
+        return;
+    }
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("replay_cli-console-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let driver = r#"
+import os, pty, sys, time, select, fcntl, termios, struct
+exe, logs = sys.argv[1], sys.argv[2]
+pid, fd = pty.fork()
+if pid == 0:
+    os.environ["TERM"] = "xterm-256color"
+    os.execv(exe, [exe, "run", "--world", "room", "--record", "--log-dir", logs])
+fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+def pump(t):
+    end = time.time() + t
+    while time.time() < end:
+        r, _, _ = select.select([fd], [], [], 0.05)
+        if r:
+            try:
+                os.read(fd, 65536)
+            except OSError:
+                return
+pump(3)
+for k in [b"B", b"d", b"o", b"o", b"r", b"\r"]:
+    os.write(fd, k); pump(0.1)
+pump(0.5)
+os.write(fd, b"g"); pump(0.2); os.write(fd, b"\r"); pump(1)
+os.write(fd, b"r"); pump(1.5)
+os.write(fd, b"r"); pump(1.5)
+os.write(fd, b"\x03"); pump(2)
+_, status = os.waitpid(pid, 0)
+sys.exit(os.waitstatus_to_exitcode(status))
+"#;
+    let out = Command::new(&py)
+        .args(["-c", driver, env!("CARGO_BIN_EXE_dpoom")])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "console exited with {:?}", out.status.code());
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    assert_eq!(files.len(), 2, "r off then on makes a second file: {files:?}");
+    let info = |f: &Path| {
+        let o = dpoom().args(["log", "info"]).arg(f).output().unwrap();
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let first = info(&files[0]);
+    assert!(first.contains("state:     finished"), "{first}");
+    assert!(first.contains("/dpoom/bookmark") && first.contains("door"), "{first}");
+    assert!(
+        first.contains("/dpoom/operator") && first.contains("/dpoom/state"),
+        "{first}"
+    );
+    let second = info(&files[1]);
+    assert!(
+        second.contains("state:     finished") && second.contains("/dpoom/state"),
+        "{second}"
+    );
+    // The console's recording replays like a headless one.
+    let v = json_of(
+        &dpoom()
+            .args(["replay", "--headless", "--json"])
+            .arg(&files[0])
+            .output()
+            .unwrap(),
+    );
+    assert!(v["poses"].as_array().unwrap().len() > 30, "{v}");
+    assert_eq!(v["bookmarks"][0][1], "door");
+    let _ = std::fs::remove_dir_all(&dir);
+}
