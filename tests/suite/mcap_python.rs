@@ -198,8 +198,9 @@ fn python_mcap_reads_a_real_run_cut_at_arbitrary_bytes_once_recovered() {
         std::fs::write(&path, &bytes[..cut]).unwrap();
         let fixed = dir.path().join(format!("fixed{k}.mcap"));
         let end = read::recover(&path, &fixed).unwrap();
+        // A cut inside the summary section (after the last message) loses no message.
         assert!(
-            !end.finished && end.messages > 0 && end.messages < full,
+            !end.finished && end.messages > 0 && end.messages <= full,
             "cut at {cut}: {end:?}"
         );
         let out = check(&py, &fixed);

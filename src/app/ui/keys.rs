@@ -167,75 +167,53 @@ pub static BINDINGS: &[Binding] = &[
     },
     Binding {
         context: Context::Replay,
-        keys: &[Code(Left)],
-        help: "back 5 s",
-        action: |_| rp(ReplayAction::SeekBy(-5.0)),
+        keys: &[Code(Left), Code(Right)],
+        help: "seek 5 s back / forward",
+        action: replay_seek,
     },
     Binding {
         context: Context::Replay,
-        keys: &[Code(Right)],
-        help: "forward 5 s",
-        action: |_| rp(ReplayAction::SeekBy(5.0)),
+        keys: &[Shift(Left), Shift(Right)],
+        help: "seek 30 s back / forward",
+        action: replay_seek,
     },
     Binding {
         context: Context::Replay,
-        keys: &[Shift(Left)],
-        help: "back 30 s",
-        action: |_| rp(ReplayAction::SeekBy(-30.0)),
+        keys: &[C(','), C('.')],
+        help: "step one decision back / forward (pauses)",
+        action: |k| rp(ReplayAction::Step(if k.code == KeyCode::Char(',') { -1 } else { 1 })),
     },
     Binding {
         context: Context::Replay,
-        keys: &[Shift(Right)],
-        help: "forward 30 s",
-        action: |_| rp(ReplayAction::SeekBy(30.0)),
+        keys: &[C('['), C(']')],
+        help: "slower / faster (0.25x .. 8x)",
+        action: |k| {
+            rp(ReplayAction::Speed {
+                faster: k.code == KeyCode::Char(']'),
+            })
+        },
     },
     Binding {
         context: Context::Replay,
-        keys: &[C(',')],
-        help: "step one decision back (pauses)",
-        action: |_| rp(ReplayAction::Step(-1)),
+        keys: &[Code(KeyCode::Home), Code(KeyCode::End)],
+        help: "jump to the start / end",
+        action: |k| {
+            rp(if k.code == KeyCode::Home {
+                ReplayAction::Start
+            } else {
+                ReplayAction::End
+            })
+        },
     },
     Binding {
         context: Context::Replay,
-        keys: &[C('.')],
-        help: "step one decision forward (pauses)",
-        action: |_| rp(ReplayAction::Step(1)),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[C('[')],
-        help: "slower (0.25x .. 8x)",
-        action: |_| rp(ReplayAction::Speed { faster: false }),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[C(']')],
-        help: "faster (0.25x .. 8x)",
-        action: |_| rp(ReplayAction::Speed { faster: true }),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[Code(KeyCode::Home)],
-        help: "jump to the start",
-        action: |_| rp(ReplayAction::Start),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[Code(KeyCode::End)],
-        help: "jump to the end",
-        action: |_| rp(ReplayAction::End),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[C('n')],
-        help: "next bookmark",
-        action: |_| rp(ReplayAction::Bookmark { forward: true }),
-    },
-    Binding {
-        context: Context::Replay,
-        keys: &[C('N')],
-        help: "previous bookmark",
-        action: |_| rp(ReplayAction::Bookmark { forward: false }),
+        keys: &[C('n'), C('N')],
+        help: "next / previous bookmark",
+        action: |k| {
+            rp(ReplayAction::Bookmark {
+                forward: k.code == KeyCode::Char('n'),
+            })
+        },
     },
     Binding {
         context: Context::Replay,
@@ -665,6 +643,15 @@ fn arrow(code: KeyCode) -> (i32, i32) {
     }
 }
 
+fn replay_seek(key: &KeyEvent) -> Action {
+    let step = if key.modifiers.contains(KeyModifiers::SHIFT) {
+        30.0
+    } else {
+        5.0
+    };
+    rp(ReplayAction::SeekBy(if key.code == Left { -step } else { step }))
+}
+
 fn place_move(key: &KeyEvent) -> Action {
     let (dx, dy) = arrow(key.code);
     let k = if key.modifiers.contains(KeyModifiers::SHIFT) {
@@ -829,6 +816,12 @@ mod tests {
             ReplayAction::OpenSeekInput
         ));
         assert!(is(act(&s, KeyCode::Home, none), ReplayAction::Start));
+        assert!(is(act(&s, KeyCode::End, none), ReplayAction::End));
+        assert!(is(
+            act(&s, KeyCode::Char('N'), KeyModifiers::SHIFT),
+            ReplayAction::Bookmark { forward: false }
+        ));
+        assert!(is(act(&s, Right, KeyModifiers::SHIFT), ReplayAction::SeekBy(30.0)));
         // View keys still work; Ctrl-C still quits.
         assert!(matches!(
             act(&s, KeyCode::Char('+'), none),
@@ -862,9 +855,9 @@ mod tests {
         let replay = help_rows(Context::Replay);
         for (k, what) in [
             ("Space", "play"),
-            ("→", "forward 5 s"),
-            (".", "step"),
-            ("]", "faster"),
+            ("← →", "seek 5 s"),
+            (", .", "step"),
+            ("[ ]", "faster"),
             ("T", "time"),
         ] {
             assert!(

@@ -350,8 +350,13 @@ fn render_dialog(state: &UiState, title: &str, text: Vec<Line>, area: Rect, fram
     frame.render_widget(Paragraph::new(text).block(block).wrap(Wrap { trim: false }), rect);
 }
 
-/// Every binding, grouped by context, from the key table itself.
+/// Every binding, grouped by context, from the key table itself, with a blank line between
+/// contexts.
 pub fn help_lines(state: &UiState) -> Vec<Line<'static>> {
+    help_lines_spaced(state, true)
+}
+
+fn help_lines_spaced(state: &UiState, spaced: bool) -> Vec<Line<'static>> {
     let th = &state.theme;
     let mut lines = Vec::new();
     for ctx in Context::ALL {
@@ -365,7 +370,9 @@ pub fn help_lines(state: &UiState) -> Vec<Line<'static>> {
                 Span::styled(help, th.fg(Role::Text)),
             ]));
         }
-        lines.push(Line::from(""));
+        if spaced {
+            lines.push(Line::from(""));
+        }
     }
     lines.push(Line::from(Span::styled(
         format!(
@@ -401,9 +408,13 @@ fn render_help(state: &UiState, scroll: u16, area: Rect, frame: &mut Frame) {
     frame.render_widget(Clear, rect);
     frame.render_widget(block, rect);
     // As many 60-column columns as fit, filled top to bottom; the scroll applies to all.
-    let lines = help_lines(state);
     let ncols = (inner.width / 60).max(1) as usize;
     let rows = inner.height as usize;
+    // Drop the blank separators when that makes everything fit without scrolling.
+    let mut lines = help_lines(state);
+    if lines.len() > ncols * rows {
+        lines = help_lines_spaced(state, false);
+    }
     let per_col = lines.len().div_ceil(ncols).max(1);
     let col_w = inner.width / ncols as u16;
     for (c, chunk) in lines.chunks(per_col).enumerate() {
