@@ -12,6 +12,9 @@
 //!   thread (must stay well under the 33 ms frame period): `write_telemetry` (state, transforms,
 //!   poses, lanes, command), an explicit `write_lanes` and `write_command`, and a full 848x480
 //!   depth frame every 10th frame (downsampled 4x, 16UC1).
+//! - `recorder thread, one full-rate depth frame`: what `--record-depth full` adds per frame on
+//!   the recorder thread (848x480 32FC1, every pixel valid: the incompressible worst case); above
+//!   33 ms the recorder cannot keep up at 30 Hz and the console drops (and counts) messages.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -145,5 +148,27 @@ fn recorder_thread(c: &mut Criterion) {
     rec.finish().expect("finish");
 }
 
-criterion_group!(benches, control_loop, recorder_thread);
+fn full_depth(c: &mut Criterion) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = RecorderParams {
+        depth_full: true,
+        ..RecorderParams::default()
+    };
+    let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).expect("create");
+    let mut depth = synth::depth_frame(0.0, 848, 480, 2.0);
+    let mut k = 0u64;
+    let mut g = c.benchmark_group("recording");
+    g.sample_size(20);
+    g.bench_function("recorder thread, one full-rate depth frame (848x480 32FC1)", |b| {
+        b.iter(|| {
+            k += 1;
+            depth.stamp_s = k as f64 / 30.0;
+            rec.write_depth(&depth).expect("depth")
+        })
+    });
+    g.finish();
+    rec.finish().expect("finish");
+}
+
+criterion_group!(benches, control_loop, recorder_thread, full_depth);
 criterion_main!(benches);
