@@ -252,13 +252,36 @@ fn render_status(state: &UiState, area: Rect, frame: &mut Frame) {
         crate::app::telemetry::Blocker::None | crate::app::telemetry::Blocker::GoalReached => th.fg(Role::Good),
         _ => th.alert(Role::Warn),
     };
-    let l2 = Line::from(vec![
+    let mut l2 = Vec::new();
+    if let Some(r) = &state.replay {
+        l2.extend(replay_status(r, th));
+    }
+    l2.extend([
         mode,
         Span::styled(" why: ", th.fg(Role::Dim)),
         Span::styled(t.blocker.describe(), blocker_style),
         Span::styled(format!("  [{}]", t.backend), th.fg(Role::Dim)),
     ]);
-    frame.render_widget(Paragraph::new(vec![Line::from(l1), l2]), area);
+    frame.render_widget(Paragraph::new(vec![Line::from(l1), Line::from(l2)]), area);
+}
+
+/// The replay-mode status: `REPLAY ▶ 2x  12.34/56.78 s  file`.
+pub fn replay_status(r: &super::state::ReplayState, th: &super::theme::Theme) -> Vec<Span<'static>> {
+    let c = &r.clock;
+    let icon = if c.playing() { "▶" } else { "⏸" };
+    vec![
+        Span::styled(format!(" REPLAY {icon} "), th.badge(Role::Accent)),
+        Span::styled(
+            format!(
+                " {}x  {:.2}/{:.2} s  {} ",
+                c.speed(),
+                c.position_s(),
+                c.duration_s(),
+                r.file
+            ),
+            th.fg(Role::Accent),
+        ),
+    ]
 }
 
 fn render_hint(state: &UiState, area: Rect, frame: &mut Frame) {
@@ -276,6 +299,9 @@ fn render_hint(state: &UiState, area: Rect, frame: &mut Frame) {
         ))
     } else {
         let text = match state.mode {
+            Mode::Normal if state.replay.is_some() => {
+                "Space:play/pause  ←→:±5 s  , .:step  [ ]:speed  T:time  n/N:bookmark  ?:help  Q:quit".to_string()
+            }
             Mode::Normal => {
                 "?:help  Space:e-stop  t:teleop  g/G:goal  p/P:pose  C:cancel  Tab:pane  Q:quit".to_string()
             }
@@ -324,8 +350,13 @@ fn render_dialog(state: &UiState, title: &str, text: Vec<Line>, area: Rect, fram
     frame.render_widget(Paragraph::new(text).block(block).wrap(Wrap { trim: false }), rect);
 }
 
-/// Every binding, grouped by context, from the key table itself.
+/// Every binding, grouped by context, from the key table itself, with a blank line between
+/// contexts.
 pub fn help_lines(state: &UiState) -> Vec<Line<'static>> {
+    help_lines_spaced(state, true)
+}
+
+fn help_lines_spaced(state: &UiState, spaced: bool) -> Vec<Line<'static>> {
     let th = &state.theme;
     let mut lines = Vec::new();
     for ctx in Context::ALL {
@@ -339,7 +370,9 @@ pub fn help_lines(state: &UiState) -> Vec<Line<'static>> {
                 Span::styled(help, th.fg(Role::Text)),
             ]));
         }
-        lines.push(Line::from(""));
+        if spaced {
+            lines.push(Line::from(""));
+        }
     }
     lines.push(Line::from(Span::styled(
         format!(
@@ -375,9 +408,13 @@ fn render_help(state: &UiState, scroll: u16, area: Rect, frame: &mut Frame) {
     frame.render_widget(Clear, rect);
     frame.render_widget(block, rect);
     // As many 60-column columns as fit, filled top to bottom; the scroll applies to all.
-    let lines = help_lines(state);
     let ncols = (inner.width / 60).max(1) as usize;
     let rows = inner.height as usize;
+    // Drop the blank separators when that makes everything fit without scrolling.
+    let mut lines = help_lines(state);
+    if lines.len() > ncols * rows {
+        lines = help_lines_spaced(state, false);
+    }
     let per_col = lines.len().div_ceil(ncols).max(1);
     let col_w = inner.width / ncols as u16;
     for (c, chunk) in lines.chunks(per_col).enumerate() {
