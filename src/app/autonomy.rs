@@ -14,6 +14,16 @@
 //! ([`Autonomy::set_planning_map`]), from the global planner, which plans each goal and plans
 //! again when the follower strays or finds the path blocked. Without a path (no map, or no
 //! route), the local policy drives straight at the goal, which is the paper's Gazebo experiment.
+//!
+//! Planning runs inline (the headless runner and the benchmark: deterministic, in simulated
+//! time) or, in the console, on a planner thread of its own
+//! ([`Autonomy::set_planning_map_background`]), so one A* (about 140 ms across the Willow Garage
+//! map) never stalls the control loop. While a plan is on its way the local policy heads for the
+//! goal, as it does without a map; a plan for an old goal or an old request is dropped when it
+//! arrives. A planner thread that dies is a fault: the robot stops and says so.
+
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -83,8 +93,8 @@ pub struct Autonomy {
     path: Vec<Point2<f64>>,
     follower: FollowerState,
     replan_requested: bool,
-    /// The global planner's map, when the robot has one (see [`Autonomy::set_planning_map`]).
-    planner: Option<(PlanningMap, Workspace)>,
+    /// The global planner, when the robot has a map (see [`Autonomy::set_planning_map`]).
+    planner: Option<Planner>,
     /// Why planning to the current goal last failed; cleared by a new goal or map.
     plan_failure: Option<PlanError>,
     estop: bool,
@@ -92,6 +102,58 @@ pub struct Autonomy {
     last_cmd: VelocityCommand,
     last_decision_s: Option<f64>,
     fault: Option<String>,
+}
+
+/// Where plans come from.
+enum Planner {
+    /// Planned on the calling thread, within the frame that needs the plan.
+    Inline(Box<PlanningMap>, Workspace),
+    /// Planned on a thread of its own; requests and results carry a sequence number.
+    Background {
+        map: Arc<PlanningMap>,
+        requests: SyncSender<PlanRequest>,
+        results: Receiver<PlanResult>,
+        /// The request whose answer is still awaited.
+        pending: Option<u64>,
+        next_id: u64,
+        /// Set when the thread is gone: a fault that stops the robot.
+        dead: Option<String>,
+    },
+}
+
+impl Planner {
+    fn map(&self) -> &PlanningMap {
+        match self {
+            Planner::Inline(m, _) => m,
+            Planner::Background { map, .. } => map,
+        }
+    }
+}
+
+struct PlanRequest {
+    id: u64,
+    start: Point2<f64>,
+    goal: Point2<f64>,
+}
+
+struct PlanResult {
+    id: u64,
+    plan: Result<Vec<Point2<f64>>, PlanError>,
+}
+
+/// The planner thread: answers the newest request, dropping older ones still queued, until the
+/// request channel closes (the map was replaced or the stack dropped).
+fn planner_thread(map: Arc<PlanningMap>, requests: Receiver<PlanRequest>, results: SyncSender<PlanResult>) {
+    let mut ws = Workspace::new();
+    while let Ok(mut req) = requests.recv() {
+        while let Ok(newer) = requests.try_recv() {
+            req = newer;
+        }
+        let plan = map.plan(req.start, req.goal, &mut ws, None).map(|p| p.waypoints);
+        if results.send(PlanResult { id: req.id, plan }).is_err() {
+            return;
+        }
+    }
 }
 
 impl Autonomy {
@@ -155,9 +217,51 @@ impl Autonomy {
     /// drives, and planned again whenever the follower strays from the path or finds it
     /// blocked; the replan requests are then handled here rather than by the caller.
     pub fn set_planning_map(&mut self, map: Option<PlanningMap>) {
-        self.planner = map.map(|m| (m, Workspace::new()));
+        self.planner = map.map(|m| Planner::Inline(Box::new(m), Workspace::new()));
         self.path.clear();
         self.plan_failure = None;
+    }
+
+    /// Like [`Self::set_planning_map`], but plans on a thread of its own, so the caller's loop
+    /// never waits for A*. The thread ends when the map is replaced or the stack is dropped.
+    pub fn set_planning_map_background(&mut self, map: PlanningMap) -> std::io::Result<()> {
+        let map = Arc::new(map);
+        let (req_tx, req_rx) = mpsc::sync_channel(4);
+        let (res_tx, res_rx) = mpsc::sync_channel(4);
+        let thread_map = Arc::clone(&map);
+        std::thread::Builder::new()
+            .name("planner".into())
+            .spawn(move || planner_thread(thread_map, req_rx, res_tx))?;
+        self.planner = Some(Planner::Background {
+            map,
+            requests: req_tx,
+            results: res_rx,
+            pending: None,
+            next_id: 0,
+            dead: None,
+        });
+        self.path.clear();
+        self.plan_failure = None;
+        Ok(())
+    }
+
+    /// Whether a background plan has been asked for and not yet received.
+    pub fn planning(&self) -> bool {
+        matches!(self.planner, Some(Planner::Background { pending: Some(_), .. }))
+    }
+
+    fn take_plan(&mut self, plan: Result<Vec<Point2<f64>>, PlanError>) {
+        match plan {
+            Ok(waypoints) => {
+                self.path = waypoints;
+                self.follower.reset();
+                self.plan_failure = None;
+            }
+            Err(e) => {
+                self.path.clear();
+                self.plan_failure = Some(e);
+            }
+        }
     }
 
     /// Why the last plan to the current goal failed, if it did (the local policy then drives
@@ -169,23 +273,71 @@ impl Autonomy {
     /// Plans from `pose` to the goal when there is a map and either no path yet or a replan
     /// request. A failure is remembered (no retry every frame) until the next request.
     fn plan_if_needed(&mut self, pose: Pose2, goal: Pose2) {
-        let Some((map, ws)) = self.planner.as_mut() else {
-            return;
-        };
-        let replan = std::mem::take(&mut self.replan_requested);
-        if !replan && (!self.path.is_empty() || self.plan_failure.is_some()) {
+        if self.planner.is_none() {
             return;
         }
-        match map.plan(pose.position(), goal.position(), ws, None) {
-            Ok(plan) => {
-                self.path = plan.waypoints;
-                self.follower.reset();
-                self.plan_failure = None;
+        // A background answer to the request still awaited (older answers are stale).
+        let mut arrived = None;
+        if let Some(Planner::Background {
+            results, pending, dead, ..
+        }) = self.planner.as_mut()
+        {
+            loop {
+                match results.try_recv() {
+                    Ok(r) if Some(r.id) == *pending => {
+                        *pending = None;
+                        arrived = Some(r.plan);
+                    }
+                    Ok(_) => {}
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => {
+                        *dead = Some("the planner thread stopped".into());
+                        break;
+                    }
+                }
             }
-            Err(e) => {
-                self.path.clear();
-                self.plan_failure = Some(e);
+        }
+        if let Some(plan) = arrived {
+            self.take_plan(plan);
+        }
+        let replan = std::mem::take(&mut self.replan_requested);
+        if !replan && (!self.path.is_empty() || self.plan_failure.is_some() || self.planning()) {
+            return;
+        }
+        let (start, goal) = (pose.position(), goal.position());
+        match self.planner.as_mut() {
+            Some(Planner::Inline(map, ws)) => {
+                let plan = map.plan(start, goal, ws, None).map(|p| p.waypoints);
+                self.take_plan(plan);
             }
+            Some(Planner::Background {
+                requests,
+                pending,
+                next_id,
+                dead,
+                ..
+            }) => {
+                *next_id += 1;
+                let req = PlanRequest {
+                    id: *next_id,
+                    start,
+                    goal,
+                };
+                match requests.try_send(req) {
+                    Ok(()) => *pending = Some(*next_id),
+                    // Full: the thread is busy with older requests; ask again next frame.
+                    Err(mpsc::TrySendError::Full(_)) => self.replan_requested = true,
+                    Err(mpsc::TrySendError::Disconnected(_)) => {
+                        *dead = Some("the planner thread stopped".into());
+                    }
+                }
+                // The path being replaced is for the old request; drive by the local policy
+                // until the new one arrives.
+                if replan {
+                    self.path.clear();
+                }
+            }
+            None => {}
         }
     }
 
@@ -298,6 +450,9 @@ impl Autonomy {
         if let Some(f) = &self.fault {
             return (VelocityCommand::STOP, Commander::Idle, Blocker::Fault(f.clone()));
         }
+        if let Some(Planner::Background { dead: Some(f), .. }) = &self.planner {
+            return (VelocityCommand::STOP, Commander::Idle, Blocker::Fault(f.clone()));
+        }
         if self.estop {
             return (VelocityCommand::STOP, Commander::Idle, Blocker::EStop);
         }
@@ -339,7 +494,7 @@ impl Autonomy {
             let input = FollowerInput {
                 dt_s,
                 morp: MorpReport { obstacle_ahead_m },
-                map: self.planner.as_ref().map(|(m, _)| m),
+                map: self.planner.as_ref().map(Planner::map),
             };
             let out = follow(&mut self.follower, &pose, &self.path, &input, &self.cfg.follower);
             match out.status {
@@ -455,4 +610,84 @@ impl Controller for Autonomy {
 /// A goal point in the robot frame, for tests and tools.
 pub fn goal_in_robot(pose: Pose2, goal: Pose2) -> Point2<f64> {
     pose.inverse().transform_point(goal.position())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::recorder::synth::depth_frame;
+    use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
+    use crate::nav::planner::PlannerParams;
+
+    /// A 6 x 6 m room with a wall across the middle, open at its right end.
+    fn room() -> PlanningMap {
+        let lim = MapLimits::new(120, 120, 0.05, 0.0, 0.0);
+        let mut g = OccupancyGrid::new(lim, CellState::Free);
+        for col in 0..90 {
+            for row in 58..62 {
+                g.set(Cell::new(col, row), CellState::Occupied);
+            }
+        }
+        PlanningMap::new(g, &PlannerParams::default())
+    }
+
+    fn stack() -> Autonomy {
+        let mut a = Autonomy::new(&Config::default()).unwrap();
+        a.handle(&Command::SetGoal(Pose2::new(1.0, 5.0, 0.0)), 0.0);
+        a
+    }
+
+    #[test]
+    fn background_planning_does_not_hold_up_the_frame_and_matches_inline() {
+        let start = Pose2::new(1.0, 1.0, 0.0);
+        let frame = depth_frame(0.0, 64, 48, 3.0);
+        let mut inline = stack();
+        inline.set_planning_map(Some(room()));
+        inline.decide_frame(&frame, start, VelocityCommand::STOP, 0.0);
+        assert!(!inline.path().is_empty(), "{:?}", inline.plan_failure());
+
+        let mut bg = stack();
+        bg.set_planning_map_background(room()).unwrap();
+        bg.decide_frame(&frame, start, VelocityCommand::STOP, 0.0);
+        // The frame was decided without the plan: it is still on its way.
+        assert!(bg.planning());
+        assert!(bg.path().is_empty());
+        let mut t = 0.0;
+        for _ in 0..1000 {
+            if !bg.path().is_empty() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            t += 0.033;
+            bg.decide_frame(&frame, start, VelocityCommand::STOP, t);
+        }
+        assert!(!bg.planning());
+        assert_eq!(bg.path(), inline.path(), "the same planner on the same map");
+    }
+
+    #[test]
+    fn a_dead_planner_thread_stops_the_robot() {
+        let (req_tx, _req_rx) = mpsc::sync_channel(1);
+        let (res_tx, res_rx) = mpsc::sync_channel(1);
+        drop(res_tx);
+        let mut a = stack();
+        a.planner = Some(Planner::Background {
+            map: Arc::new(room()),
+            requests: req_tx,
+            results: res_rx,
+            pending: None,
+            next_id: 0,
+            dead: None,
+        });
+        let frame = depth_frame(0.0, 64, 48, 3.0);
+        let start = Pose2::new(1.0, 1.0, 0.0);
+        a.decide_frame(&frame, start, VelocityCommand::STOP, 0.0);
+        let d = a.decide_frame(&frame, start, VelocityCommand::new(0.1, 0.0), 0.033);
+        assert_eq!(d.cmd, VelocityCommand::STOP);
+        assert!(
+            matches!(&d.blocker, Blocker::Fault(f) if f.contains("planner")),
+            "{:?}",
+            d.blocker
+        );
+    }
 }

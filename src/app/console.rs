@@ -265,7 +265,8 @@ async fn control_task(
 ) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg)?;
     // The world's true map stands for a saved map until localization runs in the loop.
-    autonomy.set_planning_map(Some(planning));
+    // On its own thread: one A* must not hold up the next frame's decision.
+    autonomy.set_planning_map_background(planning)?;
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
