@@ -1143,7 +1143,7 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn clock() -> ReplayClock {
@@ -1232,19 +1232,24 @@ mod tests {
         assert!(parse_seek_text("inf", 0.0).is_err());
     }
 
-    #[test]
-    fn a_synthetic_recording_replays_its_poses_and_tracks() {
+    /// A finished 2 s synthetic recording in `dir`, loaded, with the poses it was driven through.
+    pub(crate) fn synthetic_timeline(dir: &std::path::Path) -> (Timeline, Vec<Pose2>) {
         use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
-        let dir = tempfile::tempdir().unwrap();
         let params = RecorderParams {
             fsync: false,
             ..RecorderParams::default()
         };
-        let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).unwrap();
+        let mut rec = Recorder::create(dir, &SessionMeta::default(), &params).unwrap();
         let poses = synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
         let path = rec.path().to_path_buf();
         rec.finish().unwrap();
-        let tl = Timeline::load(&path, true).unwrap();
+        (Timeline::load(&path, true).unwrap(), poses)
+    }
+
+    #[test]
+    fn a_synthetic_recording_replays_its_poses_and_tracks() {
+        let dir = tempfile::tempdir().unwrap();
+        let (tl, poses) = synthetic_timeline(dir.path());
         assert_eq!(tl.states.len(), poses.len());
         let summary = summarize(&tl);
         let replayed: Vec<Pose2> = summary
@@ -1260,7 +1265,7 @@ mod tests {
         let t = tl.telemetry_at(mid);
         assert_eq!(t.pose, poses[20]);
         // Recorded lanes are exact (serde_json's float_roundtrip).
-        assert_eq!(t.lanes, synth::lanes(tl.states[20].stamp_s));
+        assert_eq!(t.lanes, crate::app::recorder::synth::lanes(tl.states[20].stamp_s));
         assert!(t.map.is_some() && t.depth.is_some() && t.battery_v.is_some() && !t.path.is_empty());
         // Log lines come in order and split cleanly at any instant.
         let all = tl.logs_between(None, tl.end_ns);

@@ -106,28 +106,13 @@ fn python_mcap_reads_a_recovered_cut_file() {
     );
 }
 
-/// The topics a headless run records (no operator at the keys: no operator actions or bookmarks).
-const HEADLESS_TOPICS: [Topic; 19] = [
-    Topic::Tf,
-    Topic::Pose,
-    Topic::Odom,
-    Topic::TruePose,
-    Topic::Goal,
-    Topic::Map,
-    Topic::Path,
-    Topic::Scan,
-    Topic::Depth,
-    Topic::DepthCalibration,
-    Topic::Log,
-    Topic::State,
-    Topic::Lanes,
-    Topic::Command,
-    Topic::Battery,
-    Topic::TaskRates,
-    Topic::Mode,
-    Topic::Wheels,
-    Topic::Imu,
-];
+/// The topics a headless run records: all but the operator's (no one at the keys: no operator
+/// actions or bookmarks).
+fn headless_topics() -> impl Iterator<Item = Topic> {
+    Topic::ALL
+        .into_iter()
+        .filter(|t| !matches!(t, Topic::Operator | Topic::Bookmark))
+}
 
 #[test]
 fn python_mcap_validates_a_real_recorded_run_and_its_poses() {
@@ -141,7 +126,7 @@ fn python_mcap_validates_a_real_recorded_run_and_its_poses() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py");
     let mut cmd = Command::new(&py);
     cmd.arg(script).arg(&r.file).arg("--dump-poses").arg(&dump);
-    for t in HEADLESS_TOPICS {
+    for t in headless_topics() {
         cmd.args(["--expect-topic", t.name()]);
     }
     let out = cmd.output().expect("run check_mcap.py");

@@ -75,6 +75,18 @@ async fn next_event<S: Stream<Item = io::Result<Event>> + Unpin>(events: &mut S)
     std::future::poll_fn(|cx| Pin::new(&mut *events).poll_next(cx)).await
 }
 
+/// One terminal event as an action (`Ok(None)`: nothing to do), or the end of input.
+fn input_action(ev: Option<io::Result<Event>>, state: &UiState) -> anyhow::Result<Result<Option<Action>, ExitReason>> {
+    Ok(match ev {
+        Some(Ok(Event::Key(k))) => Ok(key_to_action(k, state)),
+        Some(Ok(Event::Resize(cols, rows))) => Ok(Some(Action::Resize { cols, rows })),
+        Some(Ok(Event::Paste(text))) => Ok(Some(Action::InputPaste(text))),
+        Some(Ok(_)) => Ok(None),
+        Some(Err(e)) => return Err(e).context("reading terminal input"),
+        None => Err(ExitReason::InputClosed),
+    })
+}
+
 /// The loop: runs until quit, `shutdown` resolves (with a signal name), or input ends.
 // Each argument is one independent channel or handle the tests script separately.
 #[allow(clippy::too_many_arguments)]
@@ -113,13 +125,9 @@ where
         let action = tokio::select! {
             biased;
             name = shutdown.as_mut() => return Ok(ExitReason::Signal(name)),
-            ev = next_event(events) => match ev {
-                Some(Ok(Event::Key(k))) => key_to_action(k, state),
-                Some(Ok(Event::Resize(cols, rows))) => Some(Action::Resize { cols, rows }),
-                Some(Ok(Event::Paste(text))) => Some(Action::InputPaste(text)),
-                Some(Ok(_)) => None,
-                Some(Err(e)) => return Err(e).context("reading terminal input"),
-                None => return Ok(ExitReason::InputClosed),
+            ev = next_event(events) => match input_action(ev, state)? {
+                Ok(action) => action,
+                Err(exit) => return Ok(exit),
             },
             changed = telemetry_rx.changed(), if telemetry_open => match changed {
                 Ok(()) => Some(Action::Telemetry(telemetry_rx.borrow_and_update().clone())),
@@ -223,13 +231,9 @@ where
         let action = tokio::select! {
             biased;
             name = shutdown.as_mut() => return Ok(ExitReason::Signal(name)),
-            ev = next_event(events) => match ev {
-                Some(Ok(Event::Key(k))) => key_to_action(k, state),
-                Some(Ok(Event::Resize(cols, rows))) => Some(Action::Resize { cols, rows }),
-                Some(Ok(Event::Paste(text))) => Some(Action::InputPaste(text)),
-                Some(Ok(_)) => None,
-                Some(Err(e)) => return Err(e).context("reading terminal input"),
-                None => return Ok(ExitReason::InputClosed),
+            ev = next_event(events) => match input_action(ev, state)? {
+                Ok(action) => action,
+                Err(exit) => return Ok(exit),
             },
             _ = tick.tick() => Some(Action::Tick),
         };
@@ -597,17 +601,8 @@ mod tests {
 
     #[test]
     fn replay_loop_shows_the_recording_and_steps_through_it() {
-        use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
         let dir = tempfile::tempdir().unwrap();
-        let params = RecorderParams {
-            fsync: false,
-            ..RecorderParams::default()
-        };
-        let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).unwrap();
-        let poses = synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
-        let path = rec.path().to_path_buf();
-        rec.finish().unwrap();
-        let tl = Timeline::load(&path, true).unwrap();
+        let (tl, poses) = crate::app::replay::tests::synthetic_timeline(dir.path());
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_time()
             .build()
