@@ -75,6 +75,21 @@ async fn next_event<S: Stream<Item = io::Result<Event>> + Unpin>(events: &mut S)
     std::future::poll_fn(|cx| Pin::new(&mut *events).poll_next(cx)).await
 }
 
+/// Resolves with the name of the first of SIGHUP (the SSH link dropped), SIGTERM or SIGINT.
+fn shutdown_signal() -> anyhow::Result<impl Future<Output = &'static str>> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut hup = signal(SignalKind::hangup()).context("installing the SIGHUP handler")?;
+    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    Ok(async move {
+        tokio::select! {
+            _ = hup.recv() => "SIGHUP",
+            _ = term.recv() => "SIGTERM",
+            _ = int.recv() => "SIGINT",
+        }
+    })
+}
+
 /// One terminal event as an action (`Ok(None)`: nothing to do), or the end of input.
 fn input_action(ev: Option<io::Result<Event>>, state: &UiState) -> anyhow::Result<Result<Option<Action>, ExitReason>> {
     Ok(match ev {
@@ -266,7 +281,6 @@ where
 
 /// Runs `dpoom replay` on this process's terminal until the operator quits or a signal arrives.
 pub async fn run_replay(opts: ConsoleOptions, tl: Arc<Timeline>) -> anyhow::Result<()> {
-    use tokio::signal::unix::{signal, SignalKind};
     opts.config.validate()?;
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
@@ -279,17 +293,7 @@ pub async fn run_replay(opts: ConsoleOptions, tl: Arc<Timeline>) -> anyhow::Resu
             .unwrap_or_else(|| tl.file.clone()),
         bookmarks: tl.bookmarks.iter().map(|b| (b.log_time_ns, b.text.clone())).collect(),
     });
-    let mut hup = signal(SignalKind::hangup()).context("installing the SIGHUP handler")?;
-    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-    let shutdown = async move {
-        tokio::select! {
-            _ = hup.recv() => "SIGHUP",
-            _ = term.recv() => "SIGTERM",
-            _ = int.recv() => "SIGINT",
-        }
-    };
-    let mut shutdown = std::pin::pin!(shutdown);
+    let mut shutdown = std::pin::pin!(shutdown_signal()?);
     // A panic must not leave the terminal raw; there is no robot to stop.
     let previous: Arc<PanicHook> = Arc::new(std::panic::take_hook());
     let prev = previous.clone();
@@ -377,24 +381,13 @@ pub async fn run_console(
     cmd_tx: mpsc::Sender<Command>,
     mut log_rx: mpsc::Receiver<LogLine>,
 ) -> anyhow::Result<()> {
-    use tokio::signal::unix::{signal, SignalKind};
     opts.config.validate()?;
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
     let initial = telemetry_rx.borrow_and_update().clone();
     let mut state = UiState::new(opts.config.clone(), opts.color, initial);
 
-    let mut hup = signal(SignalKind::hangup()).context("installing the SIGHUP handler")?;
-    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-    let shutdown = async move {
-        tokio::select! {
-            _ = hup.recv() => "SIGHUP",
-            _ = term.recv() => "SIGTERM",
-            _ = int.recv() => "SIGINT",
-        }
-    };
-    let mut shutdown = std::pin::pin!(shutdown);
+    let mut shutdown = std::pin::pin!(shutdown_signal()?);
 
     let previous_hook = install_panic_hook(cmd_tx.clone());
     let result = async {
