@@ -9,6 +9,10 @@
 //! - `--sim WORLD --duration-s N [--json] [--sim-resolution WxH]`: drives a seeded tour in the
 //!   simulator with SLAM on and reports ATE, RPE, map agreement and frame time
 //!   ([`crate::app::slam_sim`]).
+//! - `--sim WORLD --localize MAP [--initial-error M,DEG] [--trials N] [--kidnap-at S]`: drives
+//!   the same tour but localizes in MAP (a map_server YAML, possibly of another date than
+//!   WORLD) from a guess M meters and DEG degrees off, and reports convergence time, tracking
+//!   RMSE, lost share and kidnap recovery ([`crate::app::localize_sim`]).
 //!
 //! File reading and writing live here; everything else is `nav::slam`.
 
@@ -17,6 +21,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use crate::app::maps::{save_map_server, ImageFormat};
+use crate::app::localize_sim::{run_localize_sim, LocalizeSimOptions};
 use crate::app::slam_sim::run_slam_sim;
 use crate::config::Config;
 use crate::nav::slam::carmen::{laser_params, map_carmen_log, parse_carmen, LaserSetup};
@@ -46,6 +51,18 @@ pub struct SlamArgs {
     /// Camera resolution for `--sim` as WIDTHxHEIGHT (default: the configured camera's).
     #[arg(long, value_name = "WxH")]
     pub sim_resolution: Option<String>,
+    /// Localize in this map (map_server .yaml) instead of mapping (`--sim`).
+    #[arg(long, value_name = "MAP", requires = "sim")]
+    pub localize: Option<PathBuf>,
+    /// Initial guess error for `--localize` as METERS,DEGREES (random bearing and yaw sign).
+    #[arg(long, value_name = "M,DEG", default_value = "1,30")]
+    pub initial_error: String,
+    /// Seeded trials for `--localize` (seeds sim.seed, sim.seed + 1, ...).
+    #[arg(long, default_value_t = 1)]
+    pub trials: usize,
+    /// Teleport the simulated robot at this time, seconds (`--localize`).
+    #[arg(long, value_name = "S")]
+    pub kidnap_at: Option<f64>,
     /// Output: the per-scan trajectory (CARMEN) or the optimised graph (g2o).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -69,7 +86,10 @@ pub fn run(args: &SlamArgs, cfg: &Config) -> Result<()> {
     match (&args.carmen, &args.g2o, &args.sim) {
         (Some(log), None, None) => run_carmen(args, log, cfg),
         (None, Some(graph), None) => run_g2o(args, graph),
-        (None, None, Some(world)) => run_sim(args, world, cfg),
+        (None, None, Some(world)) => match &args.localize {
+            Some(map) => run_localize(args, world, map, cfg),
+            None => run_sim(args, world, cfg),
+        },
         _ => bail!("dpoom slam needs exactly one of --carmen LOG, --g2o FILE or --sim WORLD"),
     }
 }
@@ -216,6 +236,84 @@ fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
         report.frame_time_ms.max_ms,
         report.loop_search_time_ms.median_ms,
         report.loop_search_time_ms.total_ms
+    );
+    Ok(())
+}
+
+/// Parses `METERS,DEGREES`.
+fn parse_initial_error(text: &str) -> Result<(f64, f64)> {
+    let (m, d) = text
+        .split_once(',')
+        .with_context(|| format!("--initial-error `{text}` is not METERS,DEGREES"))?;
+    let m: f64 = m
+        .trim()
+        .parse()
+        .with_context(|| format!("--initial-error distance `{m}` is not a number"))?;
+    let d: f64 = d
+        .trim()
+        .parse()
+        .with_context(|| format!("--initial-error angle `{d}` is not a number"))?;
+    Ok((m, d))
+}
+
+fn run_localize(args: &SlamArgs, world: &str, map: &Path, cfg: &Config) -> Result<()> {
+    let mut cfg = cfg.clone();
+    if let Some(r) = &args.sim_resolution {
+        let (w, h) = parse_resolution(r)?;
+        cfg.camera.width_px = w;
+        cfg.camera.height_px = h;
+        cfg.camera.validate().context("--sim-resolution")?;
+    }
+    let (initial_error_m, initial_error_deg) = parse_initial_error(&args.initial_error)?;
+    let opts = LocalizeSimOptions {
+        world: world.to_string(),
+        map: map.display().to_string(),
+        duration_s: args.duration_s,
+        initial_error_m,
+        initial_error_deg,
+        trials: args.trials,
+        kidnap_at_s: args.kidnap_at,
+        // The root config has no `localize` section yet (issue 6 hand-over): the defaults.
+        params: crate::nav::localize::LocalizeParams::default(),
+    };
+    let r = run_localize_sim(&cfg, &opts)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    let opt = |v: Option<f64>, unit: &str| v.map_or("never".to_string(), |x| format!("{x:.3} {unit}"));
+    println!(
+        "{} in {}: {} trials of {:.0} s from {} m / {} deg off; map_from_world ({:.3}, {:.3}, {:.4} rad), {:.0} % of walls agree",
+        r.world,
+        r.map,
+        r.trials,
+        r.duration_s,
+        r.initial_error_m,
+        r.initial_error_deg,
+        r.map_from_world.x_m,
+        r.map_from_world.y_m,
+        r.map_from_world.yaw_rad,
+        100.0 * r.registration_inlier_fraction
+    );
+    println!(
+        "converged: median {}, {:.0} % within 3 s; tracking RMSE {}; lost {:.1} % of frames; confidently wrong {:.1} % of tracking frames",
+        opt(r.converged_s, "s"),
+        100.0 * r.converged_within_3s,
+        opt(r.tracking_rmse_m, "m"),
+        100.0 * r.lost_fraction,
+        100.0 * r.false_tracking_fraction
+    );
+    if args.kidnap_at.is_some() {
+        println!(
+            "kidnapping: recovered in {} of {} trials, median {}",
+            r.recovered_trials,
+            r.trials,
+            opt(r.recovered_s, "s")
+        );
+    }
+    println!(
+        "frame median {:.2} ms (p95 {:.2}, max {:.2})",
+        r.frame_time_ms.median_ms, r.frame_time_ms.p95_ms, r.frame_time_ms.max_ms
     );
     Ok(())
 }

@@ -20,6 +20,7 @@ pub mod cmd_preflight;
 pub mod cmd_slam;
 pub mod console;
 pub mod episode;
+pub mod localize_sim;
 pub mod maps;
 pub mod rates;
 pub mod recorder;

@@ -87,7 +87,7 @@ pub struct TimeStats {
 }
 
 impl TimeStats {
-    fn from_seconds(mut v: Vec<f64>) -> Self {
+    pub(crate) fn from_seconds(mut v: Vec<f64>) -> Self {
         if v.is_empty() {
             return Self::default();
         }
@@ -231,6 +231,99 @@ pub fn map_agreement(map: &OccupancyGrid, truth: &OccupancyGrid, align: &Pose2, 
     }
 }
 
+/// The seeded tour of the module doc as a controller: plans each leg on the true map and
+/// follows it on the true pose. Shared by the mapping and localization graders.
+pub(crate) struct TourDriver {
+    planning: PlanningMap,
+    goals: Vec<Point2<f64>>,
+    ws: crate::nav::astar::Workspace,
+    follower: FollowerState,
+    path: Vec<Point2<f64>>,
+    goal_index: usize,
+    goals_reached: usize,
+    failures: usize,
+    last_t: f64,
+    world_spec: String,
+    follower_params: crate::nav::follower::FollowerParams,
+}
+
+impl TourDriver {
+    pub(crate) fn new(cfg: &Config, scenario: &crate::hw::sim::simulator::Scenario, world_spec: &str) -> Result<Self> {
+        let plan_grid = scenario.world.rasterize(0.1, cfg.robot.height_m, cfg.robot.max_step_m);
+        let spots = crate::app::worlds::free_spots(&plan_grid, 0.5);
+        let planning = PlanningMap::new(plan_grid, &cfg.planner);
+        let goals = tour_goals(&spots, scenario.start.position(), 4);
+        if goals.is_empty() {
+            bail!("world `{world_spec}` has no free spot 1 m from the start to drive to");
+        }
+        Ok(Self {
+            planning,
+            goals,
+            ws: crate::nav::astar::Workspace::new(),
+            follower: FollowerState::new(),
+            path: Vec::new(),
+            goal_index: 0,
+            goals_reached: 0,
+            failures: 0,
+            last_t: 0.0,
+            world_spec: world_spec.to_string(),
+            follower_params: cfg.follower.clone(),
+        })
+    }
+
+    pub(crate) fn goals_reached(&self) -> usize {
+        self.goals_reached
+    }
+
+    /// Forgets the current leg (after a teleport).
+    pub(crate) fn replan(&mut self) {
+        self.path.clear();
+    }
+
+    /// One control step at `stamp_s` from the true pose `here`: plan a leg when there is none,
+    /// follow it, command the simulator.
+    pub(crate) fn drive(&mut self, sim: &mut Simulator, here: &Pose2, stamp_s: f64) -> Result<()> {
+        if self.path.is_empty() {
+            let goal = self.goals[self.goal_index % self.goals.len()];
+            match self.planning.plan(here.position(), goal, &mut self.ws, None) {
+                Ok(p) => {
+                    self.path = p.waypoints;
+                    self.follower.reset();
+                }
+                Err(_) => {
+                    self.failures += 1;
+                    self.goal_index += 1;
+                    if self.failures > 4 * self.goals.len() {
+                        bail!("no goal of the tour in `{}` can be planned to", self.world_spec);
+                    }
+                    sim.command(VelocityCommand::STOP)?;
+                    return Ok(());
+                }
+            }
+        }
+        let input = FollowerInput {
+            dt_s: stamp_s - self.last_t,
+            morp: MorpReport::default(),
+            map: None,
+        };
+        self.last_t = stamp_s;
+        let out = follow(&mut self.follower, here, &self.path, &input, &self.follower_params);
+        match out.status {
+            FollowerStatus::Arrived => {
+                self.goals_reached += 1;
+                self.goal_index += 1;
+                self.path.clear();
+            }
+            FollowerStatus::Strayed { .. } | FollowerStatus::Blocked { .. } | FollowerStatus::NoPath => {
+                self.path.clear();
+            }
+            FollowerStatus::Following | FollowerStatus::LocalPolicy { .. } => {}
+        }
+        sim.command(out.cmd)?;
+        Ok(())
+    }
+}
+
 /// Drives the seeded tour in `world_spec` for `duration_s` simulated seconds with SLAM running
 /// on every frame, and grades it. `cfg.sim.seed` seeds the world, route and noise.
 pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<SimSlamReport> {
@@ -241,30 +334,17 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
     let world: World = crate::app::worlds::load_world(world_spec, seed)?;
     let scenario = crate::app::worlds::scenario_in(world, seed, 0)?;
     let truth_map = crate::app::worlds::true_map(&scenario.world, &cfg.robot);
-    let plan_grid = scenario.world.rasterize(0.1, cfg.robot.height_m, cfg.robot.max_step_m);
-    let spots = crate::app::worlds::free_spots(&plan_grid, 0.5);
-    let planning = PlanningMap::new(plan_grid, &cfg.planner);
-    let goals = tour_goals(&spots, scenario.start.position(), 4);
-    if goals.is_empty() {
-        bail!("world `{world_spec}` has no free spot 1 m from the start to drive to");
-    }
+    let mut tour = TourDriver::new(cfg, &scenario, world_spec)?;
     let mut sim = Simulator::new(cfg, scenario.clone()).context("starting the simulator")?;
     let mut params = cfg.slam.clone();
     params.inline_loop_closure = false;
     let mut slam = SlamSystem::new(params.clone(), WheelGeometry::from_robot(&cfg.robot))?;
     let mut closer = LoopCloser::new(params.loop_closure.clone(), params.matcher.clone());
-    let mut ws = crate::nav::astar::Workspace::new();
-    let mut follower = FollowerState::new();
-    let mut goal_index = 0usize;
-    let mut goals_reached = 0usize;
-    let mut path: Vec<Point2<f64>> = Vec::new();
     let mut imu = Vec::new();
     let (mut frame_s, mut loop_s) = (Vec::new(), Vec::new());
     let (mut truth, mut odom) = (Vec::new(), Vec::new());
     let mut path_length_m = 0.0;
     let mut last_true = sim.true_pose();
-    let mut last_t = 0.0;
-    let mut failures = 0usize;
     while sim.next_frame_time_s() <= duration_s {
         sim.run_until(sim.next_frame_time_s())?;
         let here = sim.true_pose();
@@ -294,44 +374,7 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
                 slam.accept_closure(c)?;
             }
         }
-        // The controller: plan a leg when there is none, follow it on the true pose.
-        if path.is_empty() {
-            let goal = goals[goal_index % goals.len()];
-            match planning.plan(here.position(), goal, &mut ws, None) {
-                Ok(p) => {
-                    path = p.waypoints;
-                    follower.reset();
-                }
-                Err(_) => {
-                    failures += 1;
-                    goal_index += 1;
-                    if failures > 4 * goals.len() {
-                        bail!("no goal of the tour in `{world_spec}` can be planned to");
-                    }
-                    sim.command(VelocityCommand::STOP)?;
-                    continue;
-                }
-            }
-        }
-        let input = FollowerInput {
-            dt_s: frame.stamp_s - last_t,
-            morp: MorpReport::default(),
-            map: None,
-        };
-        last_t = frame.stamp_s;
-        let out = follow(&mut follower, &here, &path, &input, &cfg.follower);
-        match out.status {
-            FollowerStatus::Arrived => {
-                goals_reached += 1;
-                goal_index += 1;
-                path.clear();
-            }
-            FollowerStatus::Strayed { .. } | FollowerStatus::Blocked { .. } | FollowerStatus::NoPath => {
-                path.clear();
-            }
-            FollowerStatus::Following | FollowerStatus::LocalPolicy { .. } => {}
-        }
-        sim.command(out.cmd)?;
+        tour.drive(&mut sim, &here, frame.stamp_s)?;
     }
     slam.finish()?;
     let est: Vec<Pose2> = slam.trajectory().into_iter().map(|(_, p)| p).collect();
@@ -354,7 +397,7 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
         frames: truth.len(),
         keyframes: slam.keyframe_count(),
         submaps: slam.submap_count(),
-        goals_reached,
+        goals_reached: tour.goals_reached(),
         closures_accepted,
         closures_rejected,
         ate_rmse_m,

@@ -24,6 +24,10 @@ fn args() -> SlamArgs {
         duration_s: 120.0,
         json: false,
         sim_resolution: None,
+        localize: None,
+        initial_error: "1,30".into(),
+        trials: 1,
+        kidnap_at: None,
         out: None,
         map: None,
         max_range_m: 20.0,
@@ -249,4 +253,65 @@ fn sim_tour_of_the_building_is_tracked_and_mapped() {
     };
     let e = format!("{:#}", run(&bad, &cfg).unwrap_err());
     assert!(e.contains("212by120"), "{e}");
+}
+
+/// `--sim WORLD --localize MAP` end to end on a small map written here: the world and the map
+/// are the same file, so the grading frame is the identity. Converges from the 1 m /
+/// 30 deg guess and tracks; the flags are parsed and dispatched through `run`.
+#[test]
+fn localize_in_a_saved_map_converges_and_tracks() {
+    use dpoom::app::localize_sim::{run_localize_sim, LocalizeSimOptions};
+    use dpoom::app::maps::{save_map_server, ImageFormat};
+    use dpoom::nav::localize::LocalizeParams;
+    let mut cfg = Config::default();
+    // a small camera keeps the dev-profile render fast
+    cfg.camera.width_px = 212;
+    cfg.camera.height_px = 120;
+    let world = dpoom::app::worlds::load_world("room", 4).unwrap();
+    let grid = dpoom::app::worlds::true_map(&world, &cfg.robot);
+    let dir = tempfile::tempdir().unwrap();
+    let yaml = dir.path().join("room.yaml");
+    save_map_server(&grid, &yaml, ImageFormat::Pgm).unwrap();
+    let spec = yaml.display().to_string();
+    let opts = LocalizeSimOptions {
+        world: spec.clone(),
+        map: spec.clone(),
+        duration_s: 8.0,
+        initial_error_m: 1.0,
+        initial_error_deg: 30.0,
+        trials: 1,
+        kidnap_at_s: None,
+        params: LocalizeParams {
+            max_particles: 5000,
+            ..LocalizeParams::default()
+        },
+    };
+    let r = run_localize_sim(&cfg, &opts).unwrap();
+    assert_eq!(r.map_from_world, Pose2::IDENTITY);
+    let t = r.converged_s.unwrap_or_else(|| panic!("never converged: {r:?}"));
+    assert!(t <= 6.0, "converged after {t} s");
+    let rmse = r.tracking_rmse_m.unwrap();
+    assert!(rmse < 0.1, "tracking RMSE {rmse} m");
+    assert!(r.false_tracking_fraction < 0.05, "{r:?}");
+    // the CLI path: flags parsed, bad values named
+    let a = SlamArgs {
+        sim: Some(spec.clone()),
+        localize: Some(yaml.clone()),
+        duration_s: 0.5,
+        sim_resolution: Some("212x120".into()),
+        ..args()
+    };
+    run(&a, &Config::default()).unwrap();
+    let bad = SlamArgs {
+        initial_error: "1;30".into(),
+        ..a.clone()
+    };
+    let e = format!("{:#}", run(&bad, &Config::default()).unwrap_err());
+    assert!(e.contains("--initial-error") && e.contains("1;30"), "{e}");
+    let missing = SlamArgs {
+        localize: Some(dir.path().join("nope.yaml")),
+        ..a
+    };
+    let e = format!("{:#}", run(&missing, &Config::default()).unwrap_err());
+    assert!(e.contains("nope.yaml"), "{e}");
 }

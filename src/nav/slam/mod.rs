@@ -24,6 +24,7 @@ pub mod export;
 pub mod g2o;
 pub mod loop_closure;
 pub mod matcher;
+pub mod mode;
 pub mod odometry;
 pub mod pose_graph;
 pub mod prob_grid;

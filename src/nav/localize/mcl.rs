@@ -1,0 +1,1029 @@
+//! Monte Carlo localization (AMCL-style) on the virtual scan, refined by scan matching.
+//!
+//! One [`Localizer`] per map. Per scan ([`Localizer::push_scan`]):
+//!
+//! 1. **Motion**: every particle moves by the odometry increment since the last scan through
+//!    the sampled diff-drive odometry model (Probabilistic Robotics table 5.6, AMCL's `diff`
+//!    model with `alpha1..4`), including AMCL's fix for driving backwards.
+//! 2. **Sensor** (after `update_min_distance_m` of travel or `update_min_angle_rad` of turning,
+//!    like AMCL): each particle's log-weight grows by `likelihood_exponent * Σ ln p(z_j | x)`
+//!    over up to `beams_per_update` scan points on the [`LikelihoodField`]. The exponent tempers
+//!    the product over correlated neighbouring points. The mean per-point likelihood feeds the
+//!    short/long-term averages `w_fast` / `w_slow` (Probabilistic Robotics table 8.3).
+//! 3. **Resampling** only when the effective sample size `1 / Σ w²` falls below
+//!    `resample_ess_fraction * N`: low-variance (systematic) resampling, with the number of
+//!    samples chosen by KLD sampling (Fox 2003: enough for the bins the samples occupy), and
+//!    each sample replaced by a uniformly random pose with probability
+//!    `max(0, 1 - w_fast / w_slow)` (AMCL's recovery).
+//! 4. **Estimate**: the heaviest cluster of particles (the 0.5 m cell with the most weight,
+//!    then the particles near it in position and yaw): weighted mean and covariance, and the
+//!    state (`Tracking` when the cluster holds most of the weight and is tight, `Lost` when the
+//!    cloud is spread like a global one, else `Converging`).
+//! 5. **Refinement**: when not lost, the scan is matched against the map with
+//!    [`match_scan`] (correlative search + least squares, the mapping system's matcher) around
+//!    the last refined pose moved by odometry, or the cluster mean. A match within
+//!    `max_refine_offset_*` of the cluster mean is the reported pose; the filter itself is not
+//!    moved by it, so it remains an independent check on the refinement.
+//! 6. **Lost detection**: a tracking estimate whose scan fits the map poorly (inlier share
+//!    below `lost_inlier_fraction` for `lost_after_updates` scans in a row) restarts global
+//!    localization: the robot was kidnapped or the estimate is wrong.
+//!
+//! Global localization ([`Localizer::start_global`]) spreads `max_particles` over the map's
+//! free space. Because a narrow depth-camera scan in a large building rarely singles out a pose
+//! from a uniform cloud, while not tracking the localizer also runs a branch-and-bound match of
+//! the scan over the whole map every `global_search_interval_s` ([`match_branch_and_bound`])
+//! and draws `global_proposal_share` of the particles around its answer (sensor resetting,
+//! Lenser & Veloso 2000); the filter's later updates keep or discard that hypothesis.
+//!
+//! Departures from AMCL: tempered log-likelihood instead of the sum of cubed beam likelihoods;
+//! KLD's z is the normal quantile (AMCL passes 0.99); the reported pose is the scan-matched
+//! one; the explicit lost trigger and global proposals are additions.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::field::{FieldModel, LikelihoodField};
+use super::{LocalizeError, LocalizeParams};
+use crate::hw::{DepthFrame, ImuSample, WheelTicks};
+use crate::nav::geom::{wrap_angle, Point2, Pose2};
+use crate::nav::slam::matcher::{match_branch_and_bound, match_scan, PrecomputedGrids};
+use crate::nav::slam::odometry::{OdometryParams, WheelGeometry, WheelOdometry};
+use crate::nav::slam::scan::{Scan, VirtualScanParams, VirtualScanner};
+
+/// How sure the localizer is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalizationState {
+    /// No usable hypothesis: global localization is running.
+    Lost,
+    /// One or a few hypotheses, not yet tight.
+    Converging,
+    /// One tight hypothesis that fits the scan.
+    Tracking,
+}
+
+impl std::fmt::Display for LocalizationState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Lost => "lost",
+            Self::Converging => "converging",
+            Self::Tracking => "tracking",
+        })
+    }
+}
+
+/// The localizer's answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseEstimate {
+    /// `map_from_base`: the refined pose when the refinement succeeded, else the cluster mean.
+    pub pose: Pose2,
+    /// The heaviest particle cluster's weighted mean.
+    pub filter_mean: Pose2,
+    /// Covariance of that cluster in (x m, y m, yaw rad), row-major.
+    pub covariance: [[f64; 3]; 3],
+    /// Share of the total weight in the cluster.
+    pub cluster_weight: f64,
+    /// Position spread of the whole cloud, meters.
+    pub spread_m: f64,
+    pub state: LocalizationState,
+    pub particles: usize,
+    /// Share of scan points within `inlier_distance_m` of an obstacle at `pose`.
+    pub inlier_fraction: f64,
+    /// The pose came from scan matching.
+    pub refined: bool,
+}
+
+impl PoseEstimate {
+    /// Standard deviation of position (root of the trace of the xy block), meters.
+    pub fn sigma_xy_m(&self) -> f64 {
+        (self.covariance[0][0] + self.covariance[1][1]).max(0.0).sqrt()
+    }
+
+    pub fn sigma_yaw_rad(&self) -> f64 {
+        self.covariance[2][2].max(0.0).sqrt()
+    }
+}
+
+/// What one scan did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalizeOutcome {
+    pub estimate: PoseEstimate,
+    /// The sensor update ran.
+    pub updated: bool,
+    pub resampled: bool,
+    /// A global branch-and-bound proposal was drawn.
+    pub global_proposal: bool,
+    /// Lost detection restarted global localization on this scan.
+    pub relocalization_started: bool,
+}
+
+/// The particle filter. See the module doc.
+#[derive(Debug, Clone)]
+pub struct Localizer {
+    params: LocalizeParams,
+    field: Arc<LikelihoodField>,
+    pyramid: Option<Arc<PrecomputedGrids>>,
+    odometry: WheelOdometry,
+    scanner: VirtualScanner,
+    poses: Vec<Pose2>,
+    /// Normalised weights.
+    weights: Vec<f64>,
+    rng: ChaCha8Rng,
+    last_odom: Option<Pose2>,
+    moved_m: f64,
+    turned_rad: f64,
+    w_slow: f64,
+    w_fast: f64,
+    estimate: PoseEstimate,
+    /// The last refined pose, moved along by odometry since.
+    tracked: Option<Pose2>,
+    bad_fits: usize,
+    last_global_search_s: f64,
+    /// A stamp has been seen since the last global start (for the proposal timer).
+    force_update: bool,
+    points: Vec<Point2<f64>>,
+    log_l: Vec<f64>,
+}
+
+/// Below this many scan points nothing is updated or judged.
+const MIN_POINTS: usize = 8;
+
+impl Localizer {
+    /// A localizer on `field`, started lost (global localization) until
+    /// [`set_pose`](Self::set_pose) is called. `scan` and `odometry` are the mapping system's
+    /// front-end settings (one camera, one set of wheels); `seed` makes runs repeatable.
+    pub fn new(
+        field: Arc<LikelihoodField>,
+        params: LocalizeParams,
+        scan: VirtualScanParams,
+        odometry: OdometryParams,
+        wheels: WheelGeometry,
+        seed: u64,
+    ) -> Result<Self, LocalizeError> {
+        params.validate()?;
+        scan.validate()?;
+        odometry.validate()?;
+        let mut l = Self {
+            field,
+            pyramid: None,
+            odometry: WheelOdometry::new(wheels, odometry),
+            scanner: VirtualScanner::new(scan),
+            poses: Vec::new(),
+            weights: Vec::new(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            last_odom: None,
+            moved_m: 0.0,
+            turned_rad: 0.0,
+            w_slow: 0.0,
+            w_fast: 0.0,
+            estimate: PoseEstimate {
+                pose: Pose2::IDENTITY,
+                filter_mean: Pose2::IDENTITY,
+                covariance: [[0.0; 3]; 3],
+                cluster_weight: 0.0,
+                spread_m: f64::INFINITY,
+                state: LocalizationState::Lost,
+                particles: 0,
+                inlier_fraction: 0.0,
+                refined: false,
+            },
+            tracked: None,
+            bad_fits: 0,
+            last_global_search_s: f64::NEG_INFINITY,
+            force_update: true,
+            points: Vec::new(),
+            log_l: Vec::new(),
+            params,
+        };
+        l.start_global();
+        Ok(l)
+    }
+
+    /// The field model for a map given these parameters and the scan's range.
+    pub fn field_model(params: &LocalizeParams, scan: &VirtualScanParams) -> FieldModel {
+        FieldModel::from_params(params, scan.max_range_m)
+    }
+
+    pub fn params(&self) -> &LocalizeParams {
+        &self.params
+    }
+
+    pub fn field(&self) -> &Arc<LikelihoodField> {
+        &self.field
+    }
+
+    pub fn estimate(&self) -> &PoseEstimate {
+        &self.estimate
+    }
+
+    pub fn pose(&self) -> Pose2 {
+        self.estimate.pose
+    }
+
+    pub fn state(&self) -> LocalizationState {
+        self.estimate.state
+    }
+
+    /// The particles and their normalised weights.
+    pub fn particles(&self) -> (&[Pose2], &[f64]) {
+        (&self.poses, &self.weights)
+    }
+
+    /// Starts tracking from an operator's guess: `max_particles` drawn from a Gaussian with
+    /// standard deviations `sigma_xy_m` (each axis) and `sigma_yaw_rad` around `map_from_base`.
+    pub fn set_pose(&mut self, map_from_base: Pose2, sigma_xy_m: f64, sigma_yaw_rad: f64) -> Result<(), LocalizeError> {
+        for (what, v) in [
+            ("x_m", map_from_base.x_m),
+            ("y_m", map_from_base.y_m),
+            ("yaw_rad", map_from_base.yaw_rad),
+        ] {
+            if !v.is_finite() {
+                return Err(LocalizeError::BadInitialPose {
+                    what: what.into(),
+                    value: v,
+                    rule: "must be finite".into(),
+                });
+            }
+        }
+        for (what, v) in [("sigma_xy_m", sigma_xy_m), ("sigma_yaw_rad", sigma_yaw_rad)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(LocalizeError::BadInitialPose {
+                    what: what.into(),
+                    value: v,
+                    rule: "must be a finite standard deviation >= 0".into(),
+                });
+            }
+        }
+        let n = self.params.max_particles;
+        self.poses.clear();
+        for _ in 0..n {
+            let (a, b, c): (f64, f64, f64) = (
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+            );
+            self.poses.push(Pose2::new(
+                map_from_base.x_m + sigma_xy_m * a,
+                map_from_base.y_m + sigma_xy_m * b,
+                wrap_angle(map_from_base.yaw_rad + sigma_yaw_rad * c),
+            ));
+        }
+        self.weights = vec![1.0 / n as f64; n];
+        self.reset_filter_state();
+        self.compute_estimate();
+        // Believe the operator until the first update says otherwise.
+        self.estimate.pose = map_from_base;
+        Ok(())
+    }
+
+    /// Forgets the pose: `max_particles` uniformly over the free space, uniform yaw.
+    pub fn start_global(&mut self) {
+        let n = self.params.max_particles;
+        self.poses.clear();
+        for _ in 0..n {
+            let p = self.random_free_pose();
+            self.poses.push(p);
+        }
+        self.weights = vec![1.0 / n as f64; n];
+        self.reset_filter_state();
+        self.compute_estimate();
+        self.estimate.state = LocalizationState::Lost;
+    }
+
+    fn reset_filter_state(&mut self) {
+        self.w_slow = 0.0;
+        self.w_fast = 0.0;
+        self.tracked = None;
+        self.bad_fits = 0;
+        self.moved_m = 0.0;
+        self.turned_rad = 0.0;
+        self.force_update = true;
+        self.last_global_search_s = f64::NEG_INFINITY;
+    }
+
+    fn random_free_pose(&mut self) -> Pose2 {
+        let free = self.field.free_cells();
+        let res = self.field.limits().resolution_m;
+        let c = free[self.rng.random_range(0..free.len())];
+        Pose2::new(
+            c.x + res * (self.rng.random::<f64>() - 0.5),
+            c.y + res * (self.rng.random::<f64>() - 0.5),
+            self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        )
+    }
+
+    pub fn push_wheels(&mut self, ticks: &WheelTicks) -> Result<Pose2, LocalizeError> {
+        Ok(self.odometry.push_wheels(ticks)?)
+    }
+
+    pub fn push_imu(&mut self, sample: &ImuSample) {
+        self.odometry.push_imu(sample);
+    }
+
+    /// `odom_from_base` from the wheels and gyro.
+    pub fn odom_pose(&self) -> Pose2 {
+        self.odometry.pose()
+    }
+
+    /// One depth frame: virtual scan, then [`push_scan`](Self::push_scan) with the fused
+    /// odometry.
+    pub fn push_depth_frame(&mut self, frame: &DepthFrame) -> LocalizeOutcome {
+        let scan = self.scanner.scan(&frame.image, &frame.intrinsics, &frame.mount);
+        let odom = self.odometry.pose();
+        self.push_scan(frame.stamp_s, odom, &scan)
+    }
+
+    /// One scan (in `base_link`) with the odometry pose `odom_from_base` at its time.
+    pub fn push_scan(&mut self, stamp_s: f64, odom_from_base: Pose2, scan: &Scan) -> LocalizeOutcome {
+        let mut out = LocalizeOutcome {
+            estimate: self.estimate,
+            updated: false,
+            resampled: false,
+            global_proposal: false,
+            relocalization_started: false,
+        };
+        // 1. motion
+        if let Some(prev) = self.last_odom {
+            let delta = prev.between(&odom_from_base);
+            self.apply_motion(&delta);
+            self.moved_m += delta.position().coords.norm();
+            self.turned_rad += delta.yaw_rad.abs();
+            self.tracked = self.tracked.map(|t| t.compose(&delta));
+        }
+        self.last_odom = Some(odom_from_base);
+        self.select_points(scan);
+        let enough = self.points.len() >= MIN_POINTS;
+        // Global proposal while not tracking.
+        if enough
+            && self.estimate.state != LocalizationState::Tracking
+            && self.params.global_search_interval_s > 0.0
+            && self.params.global_proposal_share > 0.0
+            && stamp_s - self.last_global_search_s >= self.params.global_search_interval_s
+        {
+            self.last_global_search_s = stamp_s;
+            out.global_proposal = self.global_proposal(scan);
+        }
+        // 2. sensor update and 3. resampling
+        let due = self.force_update
+            || self.moved_m >= self.params.update_min_distance_m
+            || self.turned_rad >= self.params.update_min_angle_rad;
+        if enough && due {
+            self.sensor_update();
+            self.moved_m = 0.0;
+            self.turned_rad = 0.0;
+            self.force_update = false;
+            out.updated = true;
+            let ess = 1.0 / self.weights.iter().map(|w| w * w).sum::<f64>();
+            if ess < self.params.resample_ess_fraction * self.poses.len() as f64 {
+                self.resample();
+                out.resampled = true;
+            }
+        }
+        // 4. estimate, 5. refinement
+        let was_tracking = self.estimate.state == LocalizationState::Tracking;
+        self.compute_estimate();
+        self.refine(scan);
+        // 6. lost detection
+        if enough {
+            let inliers = self.inlier_fraction(&self.estimate.pose);
+            self.estimate.inlier_fraction = inliers;
+            if was_tracking && inliers < self.params.lost_inlier_fraction {
+                self.bad_fits += 1;
+            } else if inliers >= self.params.lost_inlier_fraction {
+                self.bad_fits = 0;
+            }
+            if self.bad_fits >= self.params.lost_after_updates {
+                self.start_global();
+                out.relocalization_started = true;
+            }
+        }
+        out.estimate = self.estimate;
+        out
+    }
+
+    /// Samples the odometry motion model for every particle. `delta` is `odom_prev_from_now`.
+    fn apply_motion(&mut self, delta: &Pose2) {
+        let trans = delta.x_m.hypot(delta.y_m);
+        if trans < 1e-9 && delta.yaw_rad.abs() < 1e-9 {
+            return;
+        }
+        // Below a centimetre the heading of the translation is noise (Probabilistic Robotics;
+        // AMCL uses the same cut-off).
+        let rot1 = if trans < 0.01 {
+            0.0
+        } else {
+            delta.y_m.atan2(delta.x_m)
+        };
+        let rot2 = wrap_angle(delta.yaw_rad - rot1);
+        // AMCL: driving backwards is a turn of pi, not of rot1; use the smaller for the noise.
+        let r1n = rot1.abs().min((std::f64::consts::PI - rot1.abs()).abs());
+        let r2n = rot2.abs().min((std::f64::consts::PI - rot2.abs()).abs());
+        let p = &self.params;
+        let s_rot1 = (p.alpha1 * r1n * r1n + p.alpha2 * trans * trans).sqrt();
+        let s_trans = (p.alpha3 * trans * trans + p.alpha4 * (r1n * r1n + r2n * r2n)).sqrt();
+        let s_rot2 = (p.alpha1 * r2n * r2n + p.alpha2 * trans * trans).sqrt();
+        for pose in &mut self.poses {
+            let (a, b, c): (f64, f64, f64) = (
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+            );
+            let r1 = rot1 - s_rot1 * a;
+            let t = trans - s_trans * b;
+            let r2 = rot2 - s_rot2 * c;
+            let h = pose.yaw_rad + r1;
+            pose.x_m += t * h.cos();
+            pose.y_m += t * h.sin();
+            pose.yaw_rad = wrap_angle(pose.yaw_rad + r1 + r2);
+        }
+    }
+
+    /// Up to `beams_per_update` hits spread evenly over the scan.
+    fn select_points(&mut self, scan: &Scan) {
+        self.points.clear();
+        let n = scan.hits.len();
+        let k = self.params.beams_per_update;
+        if n <= k {
+            self.points.extend_from_slice(&scan.hits);
+        } else {
+            self.points.extend((0..k).map(|i| scan.hits[i * n / k]));
+        }
+    }
+
+    fn sensor_update(&mut self) {
+        let n = self.poses.len();
+        let m = self.points.len() as f64;
+        let gamma = self.params.likelihood_exponent;
+        self.log_l.clear();
+        let mut w_avg = 0.0;
+        let mut best = f64::NEG_INFINITY;
+        for (pose, w) in self.poses.iter().zip(&self.weights) {
+            let (s, c) = pose.yaw_rad.sin_cos();
+            let mut sum = 0.0f64;
+            for p in &self.points {
+                let x = pose.x_m + c * p.x - s * p.y;
+                let y = pose.y_m + s * p.x + c * p.y;
+                sum += self.field.log_likelihood_at(x, y) as f64;
+            }
+            // Geometric-mean point likelihood for the recovery averages: independent of how
+            // many points the scan has.
+            w_avg += w * (sum / m).exp();
+            let l = gamma * sum;
+            best = best.max(l);
+            self.log_l.push(l);
+        }
+        let mut total = 0.0;
+        for (w, l) in self.weights.iter_mut().zip(&self.log_l) {
+            *w *= (l - best).exp();
+            total += *w;
+        }
+        if total > 0.0 && total.is_finite() {
+            self.weights.iter_mut().for_each(|w| *w /= total);
+        } else {
+            self.weights = vec![1.0 / n as f64; n];
+        }
+        if self.w_slow == 0.0 {
+            self.w_slow = w_avg;
+            self.w_fast = w_avg;
+        } else {
+            self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
+            self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
+        }
+    }
+
+    /// KLD bound (Fox 2003, eq. 12): samples needed so that, with probability `1 - δ`, the KL
+    /// divergence between the sample-based and the true posterior over `k` bins stays below ε.
+    pub fn kld_required(k: usize, epsilon: f64, z: f64) -> f64 {
+        if k <= 1 {
+            return 0.0;
+        }
+        let km1 = (k - 1) as f64;
+        let a = 2.0 / (9.0 * km1);
+        km1 / (2.0 * epsilon) * (1.0 - a + a.sqrt() * z).powi(3)
+    }
+
+    fn bin_of(&self, p: &Pose2) -> (i32, i32, i32) {
+        (
+            (p.x_m / self.params.kld_bin_xy_m).floor() as i32,
+            (p.y_m / self.params.kld_bin_xy_m).floor() as i32,
+            (p.yaw_rad / self.params.kld_bin_yaw_rad).floor() as i32,
+        )
+    }
+
+    /// Low-variance resampling with a KLD-sampled count and random injection.
+    fn resample(&mut self) {
+        let max_n = self.params.max_particles;
+        let min_n = self.params.min_particles;
+        let p_random = if self.w_slow > 0.0 {
+            (1.0 - self.w_fast / self.w_slow).max(0.0)
+        } else {
+            0.0
+        };
+        // A systematic sample of max_n indices (one comb over the cumulative weights)...
+        let step = 1.0 / max_n as f64;
+        let mut u = self.rng.random::<f64>() * step;
+        let mut comb = Vec::with_capacity(max_n);
+        let mut cum = self.weights.first().copied().unwrap_or(1.0);
+        let mut i = 0usize;
+        for _ in 0..max_n {
+            while u > cum && i + 1 < self.weights.len() {
+                i += 1;
+                cum += self.weights[i];
+            }
+            comb.push(i);
+            u += step;
+        }
+        // ...taken in a random order until KLD says there are enough: a random subset of a
+        // systematic sample is still a fair sample, while taking the comb in order would fill
+        // the early bins first and stop KLD before the later modes are seen.
+        let mut bins: std::collections::HashSet<(i32, i32, i32)> = std::collections::HashSet::new();
+        let mut out = Vec::with_capacity(max_n.min(4 * min_n.max(1)));
+        let offset = self.rng.random_range(0..max_n);
+        let stride = coprime_stride(max_n, &mut self.rng);
+        for j in 0..max_n {
+            let idx = comb[(offset + j * stride) % max_n];
+            let pose = if p_random > 0.0 && self.rng.random::<f64>() < p_random {
+                self.random_free_pose()
+            } else {
+                self.poses[idx]
+            };
+            bins.insert(self.bin_of(&pose));
+            out.push(pose);
+            let needed = Self::kld_required(bins.len(), self.params.kld_epsilon, self.params.kld_z);
+            if out.len() >= min_n && out.len() as f64 >= needed {
+                break;
+            }
+        }
+        let n = out.len();
+        self.poses = out;
+        self.weights = vec![1.0 / n as f64; n];
+        if p_random > 0.0 {
+            // AMCL resets the averages after injecting, so one bad stretch injects once.
+            self.w_slow = 0.0;
+            self.w_fast = 0.0;
+        }
+    }
+
+    /// Weighted mean and covariance of the heaviest cluster; state.
+    fn compute_estimate(&mut self) {
+        let n = self.poses.len();
+        if n == 0 {
+            return;
+        }
+        // The whole cloud's spread.
+        let (mut mx, mut my) = (0.0, 0.0);
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            mx += w * p.x_m;
+            my += w * p.y_m;
+        }
+        let mut var = 0.0;
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            var += w * ((p.x_m - mx).powi(2) + (p.y_m - my).powi(2));
+        }
+        let spread = var.max(0.0).sqrt();
+        // The heaviest 0.5 m cell.
+        const CELL_M: f64 = 0.5;
+        let mut cells: HashMap<(i32, i32), (f64, f64, f64)> = HashMap::new();
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            let k = ((p.x_m / CELL_M).floor() as i32, (p.y_m / CELL_M).floor() as i32);
+            let e = cells.entry(k).or_insert((0.0, 0.0, 0.0));
+            e.0 += w;
+            e.1 += w * p.x_m;
+            e.2 += w * p.y_m;
+        }
+        let Some((_, &(cw, cx, cy))) = cells.iter().max_by(|a, b| a.1 .0.total_cmp(&b.1 .0)) else {
+            return;
+        };
+        let (cx, cy) = (cx / cw.max(1e-300), cy / cw.max(1e-300));
+        // Its yaw mode: circular mean of the particles near it.
+        let near = |p: &Pose2| (p.x_m - cx).hypot(p.y_m - cy) <= 1.5 * CELL_M;
+        let (mut ss, mut cc) = (0.0, 0.0);
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            if near(p) {
+                ss += w * p.yaw_rad.sin();
+                cc += w * p.yaw_rad.cos();
+            }
+        }
+        let yaw0 = ss.atan2(cc);
+        // The cluster: near in position and within 0.6 rad of the yaw mode.
+        let (mut sw, mut sx, mut sy, mut sdy) = (0.0, 0.0, 0.0, 0.0);
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            if near(p) && wrap_angle(p.yaw_rad - yaw0).abs() <= 0.6 {
+                sw += w;
+                sx += w * p.x_m;
+                sy += w * p.y_m;
+                sdy += w * wrap_angle(p.yaw_rad - yaw0);
+            }
+        }
+        if sw <= 0.0 {
+            return;
+        }
+        let mean = Pose2::new(sx / sw, sy / sw, wrap_angle(yaw0 + sdy / sw));
+        let mut cov = [[0.0; 3]; 3];
+        for (p, w) in self.poses.iter().zip(&self.weights) {
+            if near(p) && wrap_angle(p.yaw_rad - yaw0).abs() <= 0.6 {
+                let d = [p.x_m - mean.x_m, p.y_m - mean.y_m, wrap_angle(p.yaw_rad - mean.yaw_rad)];
+                for (r, dr) in d.iter().enumerate() {
+                    for (c, dc) in d.iter().enumerate() {
+                        cov[r][c] += w * dr * dc;
+                    }
+                }
+            }
+        }
+        for row in &mut cov {
+            for v in row.iter_mut() {
+                *v /= sw;
+            }
+        }
+        let p = &self.params;
+        let sxy = (cov[0][0] + cov[1][1]).max(0.0).sqrt();
+        let syaw = cov[2][2].max(0.0).sqrt();
+        let was_tracking = self.estimate.state == LocalizationState::Tracking;
+        // Hysteresis: once tracking, twice the thresholds and a smaller share keep it.
+        let k = if was_tracking { 2.0 } else { 1.0 };
+        let share = if was_tracking { 0.6 } else { 0.8 };
+        let state = if sw >= share && sxy <= k * p.tracking_sigma_xy_m && syaw <= k * p.tracking_sigma_yaw_rad {
+            LocalizationState::Tracking
+        } else if spread > p.lost_sigma_xy_m && sw < 0.5 {
+            LocalizationState::Lost
+        } else {
+            LocalizationState::Converging
+        };
+        self.estimate = PoseEstimate {
+            pose: mean,
+            filter_mean: mean,
+            covariance: cov,
+            cluster_weight: sw,
+            spread_m: spread,
+            state,
+            particles: n,
+            inlier_fraction: self.estimate.inlier_fraction,
+            refined: false,
+        };
+    }
+
+    /// Scan matching against the map around the best prediction; see the module doc.
+    fn refine(&mut self, scan: &Scan) {
+        if self.estimate.state == LocalizationState::Lost {
+            self.tracked = None;
+            return;
+        }
+        let mean = self.estimate.filter_mean;
+        let p = &self.params;
+        let close = |a: &Pose2| {
+            a.distance_to(&mean) <= p.max_refine_offset_m
+                && wrap_angle(a.yaw_rad - mean.yaw_rad).abs() <= p.max_refine_offset_rad
+        };
+        let prediction = match self.tracked {
+            Some(t) if close(&t) => t,
+            _ => mean,
+        };
+        let pts = scan.thinned_hits(p.hit_spacing_m);
+        let matched = match_scan(self.field.match_grid(), &pts, &prediction, &p.matcher);
+        match matched {
+            Some(r) if close(&r.pose) => {
+                self.estimate.pose = r.pose;
+                self.estimate.refined = true;
+                self.tracked = Some(r.pose);
+            }
+            _ => {
+                self.tracked = None;
+            }
+        }
+    }
+
+    /// Share of the selected scan points within `inlier_distance_m` of an obstacle at `pose`.
+    fn inlier_fraction(&self, pose: &Pose2) -> f64 {
+        if self.points.is_empty() {
+            return 0.0;
+        }
+        let d = self.params.inlier_distance_m;
+        let k = self
+            .points
+            .iter()
+            .filter(|p| {
+                let q = pose.transform_point(**p);
+                self.field.distance_at(q.x, q.y) <= d
+            })
+            .count();
+        k as f64 / self.points.len() as f64
+    }
+
+    /// Branch-and-bound match of the scan over the whole map; on success, replaces the
+    /// lightest `global_proposal_share` of the particles with samples around the answer.
+    fn global_proposal(&mut self, scan: &Scan) -> bool {
+        let depth = 7;
+        let pyramid = self
+            .pyramid
+            .get_or_insert_with(|| Arc::new(PrecomputedGrids::new(self.field.match_grid(), depth)))
+            .clone();
+        let lim = *self.field.limits();
+        let center = Pose2::new(
+            lim.origin_x_m + lim.width_m() / 2.0,
+            lim.origin_y_m + lim.height_m() / 2.0,
+            0.0,
+        );
+        let window = lim.width_m().max(lim.height_m()) / 2.0 + 0.1;
+        let pts = scan.thinned_hits(self.params.hit_spacing_m.max(0.1));
+        if pts.len() < MIN_POINTS {
+            return false;
+        }
+        let Some(found) = match_branch_and_bound(
+            &pyramid,
+            &pts,
+            &center,
+            window,
+            std::f64::consts::PI,
+            self.params.matcher.angular_step_range_m,
+            self.params.global_search_min_score,
+        ) else {
+            return false;
+        };
+        if !self.field.is_free(found.pose.x_m, found.pose.y_m) {
+            return false;
+        }
+        let n = self.poses.len();
+        let k = ((n as f64 * self.params.global_proposal_share).round() as usize).clamp(1, n);
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|a, b| self.weights[*a].total_cmp(&self.weights[*b]));
+        let w = 1.0 / n as f64;
+        for &i in order.iter().take(k) {
+            let (a, b, c): (f64, f64, f64) = (
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+                StandardNormal.sample(&mut self.rng),
+            );
+            self.poses[i] = Pose2::new(
+                found.pose.x_m + 0.1 * a,
+                found.pose.y_m + 0.1 * b,
+                wrap_angle(found.pose.yaw_rad + 0.05 * c),
+            );
+            self.weights[i] = w;
+        }
+        let total: f64 = self.weights.iter().sum();
+        self.weights.iter_mut().for_each(|x| *x /= total);
+        self.force_update = true;
+        true
+    }
+}
+
+/// A stride coprime with `n` (so `offset + j * stride mod n` visits every index once).
+fn coprime_stride(n: usize, rng: &mut ChaCha8Rng) -> usize {
+    if n <= 2 {
+        return 1;
+    }
+    loop {
+        let s = rng.random_range(1..n);
+        if gcd(s, n) == 1 {
+            return s;
+        }
+    }
+}
+
+fn gcd(mut a: usize, mut b: usize) -> usize {
+    while b != 0 {
+        let t = a % b;
+        a = b;
+        b = t;
+    }
+    a
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::nav::grid::{CellState, MapLimits, OccupancyGrid};
+    use crate::nav::localize::register::tests::room;
+
+    /// The test room (8 x 7 m L-shape with a pillar and a wall stub) in its own frame.
+    pub(crate) fn room_map() -> OccupancyGrid {
+        room(&Pose2::new(0.5, 0.5, 0.0), MapLimits::new(180, 160, 0.05, 0.0, 0.0))
+    }
+
+    /// Casts `n` beams over `fov_rad` on the grid (occupied cells stop a beam), as the depth
+    /// front end's virtual scan would see them: hits only, in base_link.
+    pub(crate) fn cast(grid: &OccupancyGrid, pose: &Pose2, n: usize, fov_rad: f64, max_range_m: f64) -> Scan {
+        let mut hits = Vec::new();
+        for i in 0..n {
+            let a = -fov_rad / 2.0 + fov_rad * i as f64 / (n - 1) as f64;
+            let (s, c) = (pose.yaw_rad + a).sin_cos();
+            let mut r = 0.02;
+            while r < max_range_m {
+                let p = Point2::new(pose.x_m + c * r, pose.y_m + s * r);
+                if grid.state_at(p) == Some(CellState::Occupied) {
+                    hits.push(Point2::new(r * a.cos(), r * a.sin()));
+                    break;
+                }
+                r += 0.01;
+            }
+        }
+        Scan {
+            origin_m: Point2::origin(),
+            hits,
+            misses: Vec::new(),
+        }
+    }
+
+    pub(crate) fn params() -> LocalizeParams {
+        LocalizeParams {
+            max_particles: 5000,
+            ..LocalizeParams::default()
+        }
+    }
+
+    pub(crate) fn localizer(grid: &OccupancyGrid, p: LocalizeParams, seed: u64) -> Localizer {
+        let scan = VirtualScanParams::default();
+        let field = LikelihoodField::new(grid, Localizer::field_model(&p, &scan), "room").unwrap();
+        Localizer::new(
+            Arc::new(field),
+            p,
+            scan,
+            OdometryParams::default(),
+            WheelGeometry::from_robot(&crate::config::RobotConfig::default()),
+            seed,
+        )
+        .unwrap()
+    }
+
+    /// A loop through the room: 0.026 m per 0.1 s step (0.26 m/s), turning at the corners.
+    pub(crate) fn route() -> Vec<Pose2> {
+        let wp = [(1.5, 1.2), (7.5, 1.0), (7.6, 3.6), (3.6, 3.8), (3.2, 6.5), (1.3, 6.6), (1.2, 2.8)];
+        let mut out = Vec::new();
+        for w in wp.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let yaw = (b.1 - a.1).atan2(b.0 - a.0);
+            if let Some(last) = out.last().copied() {
+                // turn in place at 0.5 rad/s
+                let last: Pose2 = last;
+                let d = wrap_angle(yaw - last.yaw_rad);
+                let k = (d.abs() / 0.05).ceil() as usize;
+                for j in 1..=k {
+                    out.push(Pose2::new(last.x_m, last.y_m, wrap_angle(last.yaw_rad + d * j as f64 / k as f64)));
+                }
+            }
+            let len = (b.0 - a.0).hypot(b.1 - a.1);
+            let n = (len / 0.026).ceil() as usize;
+            for k in 0..n {
+                let t = k as f64 / n as f64;
+                out.push(Pose2::new(a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1), yaw));
+            }
+        }
+        out
+    }
+
+    /// Drives `truth` with a biased, noisy odometry; returns per-step (estimate, truth).
+    pub(crate) fn drive(l: &mut Localizer, grid: &OccupancyGrid, truth: &[Pose2], seed: u64) -> Vec<(PoseEstimate, Pose2)> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut odom = Pose2::IDENTITY;
+        let mut out = Vec::new();
+        for (k, t) in truth.iter().enumerate() {
+            if k > 0 {
+                let z = truth[k - 1].between(t);
+                let n: [f64; 2] = [StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)];
+                odom = odom.compose(&Pose2::new(z.x_m * 1.02 + 0.001 * n[0], z.y_m, z.yaw_rad * 1.01 + 0.002 * n[1]));
+            }
+            let scan = cast(grid, t, 90, 85f64.to_radians(), 4.0);
+            let o = l.push_scan(k as f64 * 0.1, odom, &scan);
+            out.push((o.estimate, *t));
+        }
+        out
+    }
+
+    fn err(e: &PoseEstimate, t: &Pose2) -> (f64, f64) {
+        (e.pose.distance_to(t), wrap_angle(e.pose.yaw_rad - t.yaw_rad).abs())
+    }
+
+    #[test]
+    fn converges_from_one_meter_and_thirty_degrees_and_shrinks_the_particle_set() {
+        let grid = room_map();
+        let truth = route();
+        let mut converged = 0;
+        for seed in 0..3u64 {
+            let mut l = localizer(&grid, params(), seed);
+            let t0 = truth[0];
+            let bearing = seed as f64 * 2.1;
+            let guess = Pose2::new(
+                t0.x_m + bearing.cos(),
+                t0.y_m + bearing.sin(),
+                t0.yaw_rad + if seed % 2 == 0 { 0.52 } else { -0.52 },
+            );
+            l.set_pose(guess, 1.0, 0.52).unwrap();
+            assert_eq!(l.particles().0.len(), 5000);
+            let run = drive(&mut l, &grid, &truth[..60], seed);
+            // within 3 s (30 scans at 10 Hz): tracking, and right
+            let ok = run[..30].iter().position(|(e, t)| {
+                let (d, a) = err(e, t);
+                e.state == LocalizationState::Tracking && d < 0.1 && a < 0.1
+            });
+            if ok.is_some() {
+                converged += 1;
+            }
+            let (last, t) = run.last().unwrap();
+            let (d, a) = err(last, t);
+            assert!(d < 0.05 && a < 0.03, "seed {seed}: off by {d} m {a} rad: {last:?}");
+            assert_eq!(last.state, LocalizationState::Tracking);
+            // KLD: a tight cloud needs far fewer samples than the initial spread
+            assert!(last.particles < 1500, "seed {seed}: {} particles", last.particles);
+            assert!(last.sigma_xy_m() < 0.15);
+        }
+        assert_eq!(converged, 3, "converged within 3 s in {converged} of 3 runs");
+    }
+
+    #[test]
+    fn recovers_from_a_kidnapping_through_global_localization() {
+        let grid = room_map();
+        let truth = route();
+        let mut l = localizer(&grid, params(), 7);
+        l.set_pose(truth[0], 0.05, 0.03).unwrap();
+        let run = drive(&mut l, &grid, &truth[..40], 7);
+        assert_eq!(run.last().unwrap().0.state, LocalizationState::Tracking);
+        // kidnap: the robot continues from far along the route, the odometry does not know
+        let after: Vec<Pose2> = truth[250..].to_vec();
+        assert!(after[0].distance_to(&truth[39]) > 2.0);
+        let mut rng_odom = l.odom_pose();
+        let mut saw_lost = false;
+        let mut recovered = None;
+        for (k, t) in after.iter().enumerate().take(150) {
+            if k > 0 {
+                rng_odom = rng_odom.compose(&after[k - 1].between(t));
+            }
+            let scan = cast(&grid, t, 90, 85f64.to_radians(), 4.0);
+            let o = l.push_scan(4.0 + k as f64 * 0.1, rng_odom, &scan);
+            saw_lost |= o.estimate.state == LocalizationState::Lost;
+            let (d, a) = err(&o.estimate, t);
+            if saw_lost && o.estimate.state == LocalizationState::Tracking && d < 0.1 && a < 0.1 {
+                recovered = Some(k);
+                break;
+            }
+        }
+        assert!(saw_lost, "the kidnapping was never noticed");
+        let k = recovered.expect("not recovered within 15 s");
+        assert!(k <= 100, "recovered after {k} scans");
+    }
+
+    #[test]
+    fn motion_model_without_noise_moves_every_particle_by_the_odometry() {
+        let grid = room_map();
+        let p = LocalizeParams {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+            ..params()
+        };
+        let mut l = localizer(&grid, p, 1);
+        let before = l.particles().0.to_vec();
+        for delta in [Pose2::new(0.3, 0.1, 0.4), Pose2::new(-0.2, 0.0, 0.0), Pose2::new(0.0, 0.0, -1.0)] {
+            let start = l.particles().0.to_vec();
+            l.apply_motion(&delta);
+            for (a, b) in start.iter().zip(l.particles().0) {
+                let want = a.compose(&delta);
+                assert!(want.distance_to(b) < 1e-9 && wrap_angle(want.yaw_rad - b.yaw_rad).abs() < 1e-9);
+            }
+        }
+        assert_ne!(before, l.particles().0.to_vec());
+        // with noise, the cloud's mean displacement is still the odometry's
+        let mut l = localizer(&grid, params(), 2);
+        let start = l.particles().0.to_vec();
+        l.apply_motion(&Pose2::new(0.5, 0.0, 0.2));
+        let (mut fwd, mut turn) = (0.0, 0.0);
+        for (a, b) in start.iter().zip(l.particles().0) {
+            let d = a.between(b);
+            fwd += d.x_m;
+            turn += d.yaw_rad;
+        }
+        let n = start.len() as f64;
+        assert!((fwd / n - 0.5).abs() < 0.01 && (turn / n - 0.2).abs() < 0.01, "{} {}", fwd / n, turn / n);
+    }
+
+    #[test]
+    fn kld_bound_matches_fox_by_hand() {
+        assert_eq!(Localizer::kld_required(1, 0.05, 2.33), 0.0);
+        // k = 2: (1 / 0.1) * (1 - 2/9 + sqrt(2/9) * 2.33)^3
+        let a: f64 = 2.0 / 9.0;
+        let want = 10.0 * (1.0 - a + a.sqrt() * 2.33).powi(3);
+        assert!((Localizer::kld_required(2, 0.05, 2.33) - want).abs() < 1e-9);
+        // grows about linearly in k: more occupied bins need more samples
+        let (a, b) = (Localizer::kld_required(10, 0.05, 2.33), Localizer::kld_required(100, 0.05, 2.33));
+        assert!(b > 8.0 * a && b < 12.0 * a, "{a} {b}");
+    }
+
+    #[test]
+    fn bad_initial_pose_is_a_typed_error() {
+        let mut l = localizer(&room_map(), params(), 1);
+        let e = l.set_pose(Pose2::new(f64::NAN, 0.0, 0.0), 1.0, 0.1).unwrap_err();
+        assert!(matches!(e, LocalizeError::BadInitialPose { .. }) && e.to_string().contains("x_m"), "{e}");
+        let e = l.set_pose(Pose2::new(1.0, 1.0, 0.0), -1.0, 0.1).unwrap_err();
+        assert!(e.to_string().contains("sigma_xy_m") && e.to_string().contains("-1"), "{e}");
+        // a global start is lost and spread over the free space only
+        l.start_global();
+        assert_eq!(l.state(), LocalizationState::Lost);
+        let f = l.field().clone();
+        assert!(l.particles().0.iter().all(|p| f.grid().state_at(p.position()) == Some(CellState::Free)));
+    }
+}
