@@ -65,7 +65,9 @@ fn bench(c: &mut Criterion) {
         loc.estimate().particles,
         loc.estimate().state
     );
-    c.bench_function("localize_frame_room_848x480", |b| b.iter(|| loc.push_depth_frame(&frame)));
+    c.bench_function("localize_frame_room_848x480", |b| {
+        b.iter(|| loc.push_depth_frame(&frame))
+    });
 
     let office = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/maps/fetch_office/4_26_15.yaml");
     if !office.exists() {
@@ -79,7 +81,9 @@ fn bench(c: &mut Criterion) {
         loc.estimate().particles,
         loc.estimate().state
     );
-    c.bench_function("localize_frame_office_848x480", |b| b.iter(|| loc.push_depth_frame(&frame)));
+    c.bench_function("localize_frame_office_848x480", |b| {
+        b.iter(|| loc.push_depth_frame(&frame))
+    });
 
     // A lost robot: every frame pays the update over the whole cloud, and a global proposal
     // every `global_search_interval_s`; a zero interval makes every frame pay it.

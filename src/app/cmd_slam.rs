@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::app::maps::{save_map_server, ImageFormat};
 use crate::app::localize_sim::{run_localize_sim, LocalizeSimOptions};
+use crate::app::maps::{save_map_server, ImageFormat};
 use crate::app::slam_sim::run_slam_sim;
 use crate::config::Config;
 use crate::nav::slam::carmen::{laser_params, map_carmen_log, parse_carmen, LaserSetup};

@@ -120,13 +120,22 @@ fn is_correct(est: &Pose2, truth: &Pose2) -> bool {
 /// Runs the trials. `cfg.sim.seed` seeds the first.
 pub fn run_localize_sim(cfg: &Config, opts: &LocalizeSimOptions) -> Result<LocalizeSimReport> {
     if !(opts.duration_s.is_finite() && opts.duration_s > 0.0 && opts.duration_s <= 24.0 * 3600.0) {
-        bail!("--duration-s {} must be a positive number of seconds (at most a day)", opts.duration_s);
+        bail!(
+            "--duration-s {} must be a positive number of seconds (at most a day)",
+            opts.duration_s
+        );
     }
     if !(opts.initial_error_m.is_finite() && opts.initial_error_m >= 0.0 && opts.initial_error_m <= 100.0) {
-        bail!("--initial-error distance {} m must be within 0..100", opts.initial_error_m);
+        bail!(
+            "--initial-error distance {} m must be within 0..100",
+            opts.initial_error_m
+        );
     }
     if !(opts.initial_error_deg.is_finite() && opts.initial_error_deg.abs() <= 180.0) {
-        bail!("--initial-error angle {} deg must be within -180..180", opts.initial_error_deg);
+        bail!(
+            "--initial-error angle {} deg must be within -180..180",
+            opts.initial_error_deg
+        );
     }
     if opts.trials == 0 || opts.trials > 10_000 {
         bail!("--trials {} must be 1..10000", opts.trials);
@@ -245,7 +254,10 @@ fn run_trial(
                 let here = sim.true_pose().position();
                 let far: Vec<_> = spots.iter().filter(|s| (*s - here).norm() >= 3.0).collect();
                 if far.is_empty() {
-                    bail!("world `{}` has no free spot 3 m from the robot to kidnap it to", opts.world);
+                    bail!(
+                        "world `{}` has no free spot 3 m from the robot to kidnap it to",
+                        opts.world
+                    );
                 }
                 let to = *far[rng.random_range(0..far.len())];
                 let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
@@ -303,7 +315,8 @@ fn run_trial(
         seed,
         frames,
         converged_s,
-        tracking_rmse_m: (!sq_errors.is_empty()).then(|| (sq_errors.iter().sum::<f64>() / sq_errors.len() as f64).sqrt()),
+        tracking_rmse_m: (!sq_errors.is_empty())
+            .then(|| (sq_errors.iter().sum::<f64>() / sq_errors.len() as f64).sqrt()),
         tracking_max_m: (!sq_errors.is_empty()).then_some(max_err),
         tracking_frames: sq_errors.len(),
         lost_fraction: lost as f64 / f,

@@ -126,7 +126,10 @@ impl LikelihoodField {
             });
         }
         let s2 = 2.0 * model.sigma_match_m * model.sigma_match_m;
-        let prob: Vec<f32> = dist_m.iter().map(|d| (-(*d as f64).powi(2) / s2).exp() as f32).collect();
+        let prob: Vec<f32> = dist_m
+            .iter()
+            .map(|d| (-(*d as f64).powi(2) / s2).exp() as f32)
+            .collect();
         let matching = MatchGrid::from_probabilities(lim, prob, 0.0)
             .map(Arc::new)
             .ok_or_else(|| LocalizeError::EmptyMap {

@@ -35,7 +35,11 @@ pub enum LocalizeError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     #[error("map {origin} has no cells ({width} x {height})")]
-    EmptyMap { origin: String, width: usize, height: usize },
+    EmptyMap {
+        origin: String,
+        width: usize,
+        height: usize,
+    },
     #[error("map {origin} has a non-finite origin ({x_m}, {y_m})")]
     BadOrigin { origin: String, x_m: f64, y_m: f64 },
     #[error("map {origin} has no occupied cell: nothing to localize against")]
@@ -97,6 +101,9 @@ pub struct LocalizeParams {
     /// scan are not independent, and without tempering one update collapses the cloud onto a
     /// wrong mode.
     pub likelihood_exponent: f64,
+    /// An update may not leave fewer effective samples than this share of the particles: the
+    /// exponent is lowered for that update until it does (see `mcl`).
+    pub min_update_ess_fraction: f64,
     /// The filter updates after this much travel, meters (AMCL `update_min_d` 0.2: too few
     /// updates to converge within 3 s at 0.26 m/s).
     pub update_min_distance_m: f64,
@@ -116,10 +123,10 @@ pub struct LocalizeParams {
     pub lost_sigma_xy_m: f64,
     /// A scan point within this of an obstacle (at the estimate) is an inlier, meters.
     pub inlier_distance_m: f64,
-    /// Below this inlier share for `lost_after_updates` updates in a row, a tracking robot is
+    /// Below this inlier share for `lost_after_scans` scans in a row, a tracking robot is
     /// declared lost (kidnapped) and global localization restarts.
     pub lost_inlier_fraction: f64,
-    pub lost_after_updates: usize,
+    pub lost_after_scans: usize,
     /// While not tracking, every this many seconds a branch-and-bound scan match over the whole
     /// map proposes a pose, and `global_proposal_share` of the particles are drawn around it
     /// (sensor resetting, Lenser & Veloso 2000). 0 disables.
@@ -158,17 +165,18 @@ impl Default for LocalizeParams {
             min_clearance_m: 0.15,
             beams_per_update: 60,
             likelihood_exponent: 0.15,
+            min_update_ess_fraction: 0.25,
             update_min_distance_m: 0.05,
             update_min_angle_rad: 0.05,
             resample_ess_fraction: 0.5,
             alpha_slow: 0.001,
             alpha_fast: 0.1,
-            tracking_sigma_xy_m: 0.15,
+            tracking_sigma_xy_m: 0.1,
             tracking_sigma_yaw_rad: 0.1,
             lost_sigma_xy_m: 1.5,
-            inlier_distance_m: 0.15,
-            lost_inlier_fraction: 0.3,
-            lost_after_updates: 8,
+            inlier_distance_m: 0.1,
+            lost_inlier_fraction: 0.5,
+            lost_after_scans: 5,
             global_search_interval_s: 1.0,
             global_proposal_share: 0.1,
             global_search_min_score: 0.5,
@@ -219,6 +227,12 @@ impl LocalizeParams {
         check_range("localize.min_clearance_m", self.min_clearance_m, 0.0, 5.0)?;
         check_count("localize.beams_per_update", self.beams_per_update, 4, 10_000)?;
         check_range("localize.likelihood_exponent", self.likelihood_exponent, 1e-4, 1.0)?;
+        check_range(
+            "localize.min_update_ess_fraction",
+            self.min_update_ess_fraction,
+            0.0,
+            1.0,
+        )?;
         check_range("localize.update_min_distance_m", self.update_min_distance_m, 0.0, 10.0)?;
         check_range("localize.update_min_angle_rad", self.update_min_angle_rad, 0.0, 3.2)?;
         check_range("localize.resample_ess_fraction", self.resample_ess_fraction, 0.0, 1.0)?;
@@ -232,7 +246,12 @@ impl LocalizeParams {
             });
         }
         check_range("localize.tracking_sigma_xy_m", self.tracking_sigma_xy_m, 0.001, 10.0)?;
-        check_range("localize.tracking_sigma_yaw_rad", self.tracking_sigma_yaw_rad, 0.001, 3.2)?;
+        check_range(
+            "localize.tracking_sigma_yaw_rad",
+            self.tracking_sigma_yaw_rad,
+            0.001,
+            3.2,
+        )?;
         check_range("localize.lost_sigma_xy_m", self.lost_sigma_xy_m, 0.01, 1000.0)?;
         if self.lost_sigma_xy_m <= self.tracking_sigma_xy_m {
             return Err(ConfigError::Invalid {
@@ -246,10 +265,20 @@ impl LocalizeParams {
         }
         check_range("localize.inlier_distance_m", self.inlier_distance_m, 0.001, 10.0)?;
         check_range("localize.lost_inlier_fraction", self.lost_inlier_fraction, 0.0, 1.0)?;
-        check_count("localize.lost_after_updates", self.lost_after_updates, 1, 100_000)?;
-        check_range("localize.global_search_interval_s", self.global_search_interval_s, 0.0, 3600.0)?;
+        check_count("localize.lost_after_scans", self.lost_after_scans, 1, 100_000)?;
+        check_range(
+            "localize.global_search_interval_s",
+            self.global_search_interval_s,
+            0.0,
+            3600.0,
+        )?;
         check_range("localize.global_proposal_share", self.global_proposal_share, 0.0, 1.0)?;
-        check_range("localize.global_search_min_score", self.global_search_min_score, 0.0, 1.0)?;
+        check_range(
+            "localize.global_search_min_score",
+            self.global_search_min_score,
+            0.0,
+            1.0,
+        )?;
         self.matcher.validate()?;
         check_range("localize.hit_spacing_m", self.hit_spacing_m, 0.0, 1.0)?;
         check_range("localize.max_refine_offset_m", self.max_refine_offset_m, 0.0, 10.0)?;

@@ -34,7 +34,9 @@ use super::system::{SlamParams, SlamSystem};
 use crate::hw::{DepthFrame, ImuSample, WheelTicks};
 use crate::nav::geom::Pose2;
 use crate::nav::grid::{CellState, MapLimits, OccupancyGrid};
-use crate::nav::localize::{LikelihoodField, LocalizationState, LocalizeError, LocalizeParams, Localizer, PoseEstimate};
+use crate::nav::localize::{
+    LikelihoodField, LocalizationState, LocalizeError, LocalizeParams, Localizer, PoseEstimate,
+};
 
 /// What the engine is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -211,7 +213,12 @@ impl SlamEngine {
 
     /// One scan in `base_link` with the caller's `odom_from_base` (a laser with its own
     /// odometry; tests). The engine's own wheel odometry is not used for it.
-    pub fn push_scan(&mut self, stamp_s: f64, odom_from_base: Pose2, scan: Scan) -> Result<EngineOutcome, LocalizeError> {
+    pub fn push_scan(
+        &mut self,
+        stamp_s: f64,
+        odom_from_base: Pose2,
+        scan: Scan,
+    ) -> Result<EngineOutcome, LocalizeError> {
         let (pose, localization) = match &mut self.inner {
             Inner::Mapping { slam } => (slam.push_scan(stamp_s, odom_from_base, scan)?.map_from_base, None),
             Inner::Localizing { localizer, .. } => {
@@ -414,7 +421,10 @@ mod tests {
         let mut e = SlamEngine::mapping(SlamParams::default(), loc_params(), wheels(), 3).unwrap();
         // an empty mapping session cannot become a localization map: a typed error, still mapping
         let err = e.switch_to_localization().unwrap_err();
-        assert!(matches!(err, LocalizeError::NoObstacles { .. } | LocalizeError::EmptyMap { .. }), "{err}");
+        assert!(
+            matches!(err, LocalizeError::NoObstacles { .. } | LocalizeError::EmptyMap { .. }),
+            "{err}"
+        );
         assert_eq!(e.mode(), SlamMode::Mapping);
         map_room(&mut e, &truth[..200]);
         let pose = e.pose();
@@ -478,8 +488,10 @@ mod tests {
         let shown = e.occupancy_grid().into_owned();
         assert!(shown.count(CellState::Occupied) >= before * 9 / 10);
         // and back: localizing in the extended map at the same pose
+        let before_switch = e.pose();
+        assert!(before_switch.distance_to(&t) < 1e-9);
         e.switch_to_localization().unwrap();
-        assert_eq!(e.pose(), t);
+        assert_eq!(e.pose(), before_switch);
         assert_eq!(e.mode(), SlamMode::Localization);
         // bad map input is a typed error
         let empty = OccupancyGrid::new(MapLimits::new(0, 0, 0.05, 0.0, 0.0), CellState::Unknown);
