@@ -33,7 +33,8 @@
 //! Global localization ([`Localizer::start_global`]) spreads `max_particles` over the map's
 //! free space. Because a narrow depth-camera scan in a large building rarely singles out a pose
 //! from a uniform cloud, while not tracking the localizer also runs a branch-and-bound match of
-//! the scan over the whole map every `global_search_interval_s` ([`match_branch_and_bound`])
+//! the scan within `global_search_window_m` of the heaviest cluster (all yaws) every
+//! `global_search_interval_s` ([`match_branch_and_bound`])
 //! and draws `global_proposal_share` of the particles around its answer (sensor resetting,
 //! Lenser & Veloso 2000); the filter's later updates keep or discard that hypothesis.
 //!
@@ -764,23 +765,31 @@ impl Localizer {
             .pyramid
             .get_or_insert_with(|| Arc::new(PrecomputedGrids::new(self.field.match_grid(), depth)))
             .clone();
-        let lim = *self.field.limits();
-        let center = Pose2::new(
-            lim.origin_x_m + lim.width_m() / 2.0,
-            lim.origin_y_m + lim.height_m() / 2.0,
-            0.0,
-        );
-        let window = lim.width_m().max(lim.height_m()) / 2.0 + 0.1;
-        let pts = scan.thinned_hits(self.params.hit_spacing_m.max(0.1));
-        if pts.len() < MIN_POINTS {
+        // Around the heaviest cluster, not over the whole map: on a building-sized map the
+        // saturated field gives the branch-and-bound weak bounds and one search took seconds.
+        let c = self.estimate.filter_mean;
+        let center = Pose2::new(c.x_m, c.y_m, 0.0);
+        let window = self.params.global_search_window_m;
+        // Few points and, unless lost, a yaw window around the cluster: the field saturates
+        // near walls, so the bounds prune little and the cost is about points x candidates.
+        let thinned = scan.thinned_hits(0.25);
+        if thinned.len() < MIN_POINTS {
             return false;
         }
+        let step = thinned.len().div_ceil(24);
+        let pts: Vec<Point2<f64>> = thinned.iter().step_by(step).copied().collect();
+        let (yaw, yaw_window) = if self.estimate.state == LocalizationState::Lost {
+            (0.0, std::f64::consts::PI)
+        } else {
+            (c.yaw_rad, 0.6)
+        };
+        let center = Pose2::new(center.x_m, center.y_m, yaw);
         let Some(found) = match_branch_and_bound(
             &pyramid,
             &pts,
             &center,
             window,
-            std::f64::consts::PI,
+            yaw_window,
             self.params.matcher.angular_step_range_m,
             self.params.global_search_min_score,
         ) else {

@@ -127,11 +127,13 @@ pub struct LocalizeParams {
     /// declared lost (kidnapped) and global localization restarts.
     pub lost_inlier_fraction: f64,
     pub lost_after_scans: usize,
-    /// While not tracking, every this many seconds a branch-and-bound scan match over the whole
-    /// map proposes a pose, and `global_proposal_share` of the particles are drawn around it
+    /// While not tracking, every this many seconds a branch-and-bound scan match around the
+    /// heaviest cluster proposes a pose, and `global_proposal_share` of the particles are drawn around it
     /// (sensor resetting, Lenser & Veloso 2000). 0 disables.
     pub global_search_interval_s: f64,
     pub global_proposal_share: f64,
+    /// Half-width of the proposal search around the heaviest cluster, meters (all yaws).
+    pub global_search_window_m: f64,
     /// Minimum mean field value of a global proposal (0..1).
     pub global_search_min_score: f64,
     /// The refinement: correlative search + least squares against the map around the filter's
@@ -179,7 +181,8 @@ impl Default for LocalizeParams {
             lost_after_scans: 5,
             global_search_interval_s: 1.0,
             global_proposal_share: 0.1,
-            global_search_min_score: 0.5,
+            global_search_window_m: 2.0,
+            global_search_min_score: 0.6,
             matcher: MatcherParams {
                 linear_window_m: 0.1,
                 angular_window_rad: 0.08,
