@@ -770,20 +770,12 @@ impl Localizer {
         let c = self.estimate.filter_mean;
         let center = Pose2::new(c.x_m, c.y_m, 0.0);
         let window = self.params.global_search_window_m;
-        // Few points and, unless lost, a yaw window around the cluster: the field saturates
-        // near walls, so the bounds prune little and the cost is about points x candidates.
-        let thinned = scan.thinned_hits(0.25);
-        if thinned.len() < MIN_POINTS {
+        let pts = scan.thinned_hits(self.params.hit_spacing_m.max(0.1));
+        if pts.len() < MIN_POINTS {
             return false;
         }
-        let step = thinned.len().div_ceil(24);
-        let pts: Vec<Point2<f64>> = thinned.iter().step_by(step).copied().collect();
-        let (yaw, yaw_window) = if self.estimate.state == LocalizationState::Lost {
-            (0.0, std::f64::consts::PI)
-        } else {
-            (c.yaw_rad, 0.6)
-        };
-        let center = Pose2::new(center.x_m, center.y_m, yaw);
+        // All yaws: after a kidnapping the heading is as wrong as the position.
+        let yaw_window = std::f64::consts::PI;
         let Some(found) = match_branch_and_bound(
             &pyramid,
             &pts,

@@ -181,8 +181,8 @@ impl Default for LocalizeParams {
             lost_after_scans: 5,
             global_search_interval_s: 1.0,
             global_proposal_share: 0.1,
-            global_search_window_m: 2.0,
-            global_search_min_score: 0.6,
+            global_search_window_m: 25.0,
+            global_search_min_score: 0.5,
             matcher: MatcherParams {
                 linear_window_m: 0.1,
                 angular_window_rad: 0.08,
