@@ -21,6 +21,7 @@ pub mod cmd_replay;
 pub mod cmd_slam;
 pub mod console;
 pub mod episode;
+pub mod localize_sim;
 pub mod maps;
 pub mod rates;
 pub mod recorder;
