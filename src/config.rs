@@ -229,6 +229,8 @@ pub struct Config {
     pub autonomy: crate::app::autonomy::AutonomyConfig,
     /// SLAM (virtual scan, odometry, matcher, pose graph).
     pub slam: crate::nav::slam::system::SlamParams,
+    /// Localization against a saved map (Monte Carlo localization on the virtual scan).
+    pub localize: crate::nav::localize::LocalizeParams,
     /// The field console (teleop speeds and timeout, frame cap, waypoints).
     pub console: crate::app::ui::state::ConsoleConfig,
     /// The Dynamixel wheel motors (hardware backend).
@@ -248,6 +250,7 @@ impl Config {
         self.follower.validate()?;
         self.autonomy.validate()?;
         self.slam.validate()?;
+        self.localize.validate()?;
         self.console.validate()?;
         self.dynamixel.validate()?;
         self.recorder.validate()?;

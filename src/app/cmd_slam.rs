@@ -273,8 +273,7 @@ fn run_localize(args: &SlamArgs, world: &str, map: &Path, cfg: &Config) -> Resul
         initial_error_deg,
         trials: args.trials,
         kidnap_at_s: args.kidnap_at,
-        // The root config has no `localize` section yet (issue 6 hand-over): the defaults.
-        params: crate::nav::localize::LocalizeParams::default(),
+        params: cfg.localize.clone(),
     };
     let r = run_localize_sim(&cfg, &opts)?;
     if args.json {
