@@ -171,20 +171,36 @@ fn run_carmen(args: &SlamArgs, log_path: &Path, cfg: &Config) -> Result<()> {
     Ok(())
 }
 
+/// Parses `A<sep>B` for the flag `flag`, naming the part (`names`) that is not a `T`.
+fn parse_pair<T: std::str::FromStr>(
+    text: &str,
+    flag: &str,
+    seps: &[char],
+    form: &str,
+    names: [&str; 2],
+    kind: &str,
+) -> Result<(T, T)> {
+    let (a, b) = text
+        .split_once(seps)
+        .with_context(|| format!("{flag} `{text}` is not {form}"))?;
+    let parse = |part: &str, name: &str| -> Result<T> {
+        part.trim()
+            .parse()
+            .map_err(|_| anyhow::anyhow!("{flag} {name} `{part}` is not {kind}"))
+    };
+    Ok((parse(a, names[0])?, parse(b, names[1])?))
+}
+
 /// Parses `WIDTHxHEIGHT`.
 fn parse_resolution(text: &str) -> Result<(usize, usize)> {
-    let (w, h) = text
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--sim-resolution `{text}` is not WIDTHxHEIGHT"))?;
-    let w: usize = w
-        .trim()
-        .parse()
-        .with_context(|| format!("--sim-resolution width `{w}` is not a count"))?;
-    let h: usize = h
-        .trim()
-        .parse()
-        .with_context(|| format!("--sim-resolution height `{h}` is not a count"))?;
-    Ok((w, h))
+    parse_pair(
+        text,
+        "--sim-resolution",
+        &['x', 'X'],
+        "WIDTHxHEIGHT",
+        ["width", "height"],
+        "a count",
+    )
 }
 
 fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
@@ -242,18 +258,14 @@ fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
 
 /// Parses `METERS,DEGREES`.
 fn parse_initial_error(text: &str) -> Result<(f64, f64)> {
-    let (m, d) = text
-        .split_once(',')
-        .with_context(|| format!("--initial-error `{text}` is not METERS,DEGREES"))?;
-    let m: f64 = m
-        .trim()
-        .parse()
-        .with_context(|| format!("--initial-error distance `{m}` is not a number"))?;
-    let d: f64 = d
-        .trim()
-        .parse()
-        .with_context(|| format!("--initial-error angle `{d}` is not a number"))?;
-    Ok((m, d))
+    parse_pair(
+        text,
+        "--initial-error",
+        &[','],
+        "METERS,DEGREES",
+        ["distance", "angle"],
+        "a number",
+    )
 }
 
 fn run_localize(args: &SlamArgs, world: &str, map: &Path, cfg: &Config) -> Result<()> {

@@ -195,6 +195,16 @@ impl SlamEngine {
         }
     }
 
+    /// Takes `pose` as the engine's pose and reports it with the mode.
+    fn outcome(&mut self, pose: Pose2, localization: Option<LocalizationState>) -> EngineOutcome {
+        self.pose = pose;
+        EngineOutcome {
+            map_from_base: pose,
+            mode: self.mode(),
+            localization,
+        }
+    }
+
     pub fn push_depth_frame(&mut self, frame: &DepthFrame) -> Result<EngineOutcome, LocalizeError> {
         let (pose, localization) = match &mut self.inner {
             Inner::Mapping { slam } => (slam.push_depth_frame(frame)?.map_from_base, None),
@@ -203,12 +213,7 @@ impl SlamEngine {
                 (o.estimate.pose, Some(o.estimate.state))
             }
         };
-        self.pose = pose;
-        Ok(EngineOutcome {
-            map_from_base: pose,
-            mode: self.mode(),
-            localization,
-        })
+        Ok(self.outcome(pose, localization))
     }
 
     /// One scan in `base_link` with the caller's `odom_from_base` (a laser with its own
@@ -226,12 +231,7 @@ impl SlamEngine {
                 (o.estimate.pose, Some(o.estimate.state))
             }
         };
-        self.pose = pose;
-        Ok(EngineOutcome {
-            map_from_base: pose,
-            mode: self.mode(),
-            localization,
-        })
+        Ok(self.outcome(pose, localization))
     }
 
     /// The map: while mapping, the mapping system's grid over the base map (if any); while
