@@ -104,8 +104,12 @@ impl Crowd {
             cfg.pref_speed_mps * 1.2,
         );
         let mut orca = OrcaSimulator::new(time_step_s, params)?;
-        for poly in world_obstacle_polygons(world) {
-            orca.add_obstacle(&poly)?;
+        // Obstacles only matter to people. Without any, skip RVO2's obstacle tree: its build is
+        // quadratic in the edge count and took 10 s on a real office map.
+        if !specs.is_empty() {
+            for poly in world_obstacle_polygons(world) {
+                orca.add_obstacle(&poly)?;
+            }
         }
         orca.process_obstacles();
         let mut people = Vec::with_capacity(specs.len());
@@ -291,5 +295,28 @@ mod tests {
         };
         assert!(min_gap(false) < 0.1, "blind people walk through the robot's place");
         assert!(min_gap(true) > 0.4, "seeing people go around");
+    }
+
+    #[test]
+    fn obstacles_are_loaded_only_for_people_to_avoid() {
+        let mut world = World::empty("box");
+        world.boxes.push(crate::hw::sim::world::BoxObstacle {
+            center_x_m: 2.0,
+            center_y_m: 0.0,
+            yaw_rad: 0.0,
+            size_x_m: 1.0,
+            size_y_m: 1.0,
+            height_m: 1.0,
+            base_z_m: 0.0,
+        });
+        let cfg = PeopleConfig::default();
+        let empty = Crowd::new(&world, &[], &cfg, 0.2, 0.05).unwrap();
+        assert_eq!(empty.orca.num_obstacle_vertices(), 0);
+        let one = [PersonSpec {
+            start: Point2::new(0.0, 0.0),
+            goals: vec![Point2::new(4.0, 0.0)],
+        }];
+        let crowd = Crowd::new(&world, &one, &cfg, 0.2, 0.05).unwrap();
+        assert!(crowd.orca.num_obstacle_vertices() >= 4);
     }
 }
