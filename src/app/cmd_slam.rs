@@ -203,7 +203,8 @@ fn parse_resolution(text: &str) -> Result<(usize, usize)> {
     )
 }
 
-fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
+/// The configuration with `--sim-resolution` applied to the camera.
+fn sim_config(args: &SlamArgs, cfg: &Config) -> Result<Config> {
     let mut cfg = cfg.clone();
     if let Some(r) = &args.sim_resolution {
         let (w, h) = parse_resolution(r)?;
@@ -211,6 +212,11 @@ fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
         cfg.camera.height_px = h;
         cfg.camera.validate().context("--sim-resolution")?;
     }
+    Ok(cfg)
+}
+
+fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
+    let cfg = sim_config(args, cfg)?;
     let report = run_slam_sim(&cfg, world, args.duration_s)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -269,13 +275,7 @@ fn parse_initial_error(text: &str) -> Result<(f64, f64)> {
 }
 
 fn run_localize(args: &SlamArgs, world: &str, map: &Path, cfg: &Config) -> Result<()> {
-    let mut cfg = cfg.clone();
-    if let Some(r) = &args.sim_resolution {
-        let (w, h) = parse_resolution(r)?;
-        cfg.camera.width_px = w;
-        cfg.camera.height_px = h;
-        cfg.camera.validate().context("--sim-resolution")?;
-    }
+    let cfg = sim_config(args, cfg)?;
     let (initial_error_m, initial_error_deg) = parse_initial_error(&args.initial_error)?;
     let opts = LocalizeSimOptions {
         world: world.to_string(),
