@@ -152,8 +152,8 @@ pub fn run_episode(
             Some((t, _)) if t < next_frame => t,
             _ => next_frame,
         };
-        // Always at least one tick: sensors are sampled by the physics step, so an event due now
-        // (the first frame at t = 0) needs a step to happen.
+        // Always at least one tick: a command due now (zero compute delay) must not stall the
+        // loop (`next_frame_time_s` already lies at least half a step ahead).
         let target = target.max(sim.now_s() + 0.5 * sim.time_step_s());
         if sim.run_until(target).is_err() {
             break Outcome::Timeout;

@@ -275,12 +275,7 @@ fn run_trial(
         if let Some(w) = sim.poll_wheels()? {
             loc.push_wheels(&w)?;
         }
-        let Some(frame) = sim.poll_frame()? else {
-            // No frame at the frame time (it is rendered on the step after): one more step
-            // keeps the clock moving instead of spinning on the same instant.
-            sim.step()?;
-            continue;
-        };
+        let Some(frame) = sim.poll_frame()? else { continue };
         let t0 = Instant::now();
         let out = loc.push_depth_frame(&frame);
         frame_s.push(t0.elapsed().as_secs_f64());

@@ -359,12 +359,7 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
         if let Some(w) = sim.poll_wheels()? {
             slam.push_wheels(&w)?;
         }
-        let Some(frame) = sim.poll_frame()? else {
-            // No frame at the frame time (it comes on the step after): step, or the loop would
-            // spin on the same instant forever.
-            sim.step()?;
-            continue;
-        };
+        let Some(frame) = sim.poll_frame()? else { continue };
         let t0 = Instant::now();
         slam.push_depth_frame(&frame)?;
         frame_s.push(t0.elapsed().as_secs_f64());

@@ -371,9 +371,11 @@ impl Simulator {
         Ok(())
     }
 
-    /// When the camera takes its next frame.
+    /// When the camera takes its next frame: `run_until` this time and the frame is pending.
+    /// Sensors are sampled by the physics step, so a frame due now (the first one, at t = 0)
+    /// comes with the next step, not at the current instant.
     pub fn next_frame_time_s(&self) -> f64 {
-        self.next_frame_s
+        self.next_frame_s.max(self.time_s + 0.5 * self.dt_s)
     }
 
     pub fn time_step_s(&self) -> f64 {
@@ -474,5 +476,30 @@ impl Imu for Simulator {
 impl Battery for Simulator {
     fn poll_battery(&mut self) -> Result<Option<BatteryState>, HwError> {
         Ok(self.pending_battery.take())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `run_until(next_frame_time_s())` always ends with a frame pending, the first one at
+    /// t = 0 included (it comes with the first physics step), so a frame loop cannot spin.
+    #[test]
+    fn running_to_the_next_frame_time_yields_a_frame() {
+        let mut cfg = Config::default();
+        cfg.camera.width_px = 32;
+        cfg.camera.height_px = 24;
+        let scenario = crate::app::worlds::load_scenario_with_people("empty", 1, 0).unwrap();
+        let mut sim = Simulator::new(&cfg, scenario).unwrap();
+        let mut last_t = -1.0;
+        for k in 0..10 {
+            let t = sim.next_frame_time_s();
+            assert!(t > last_t, "frame {k}: next frame time {t} did not advance");
+            sim.run_until(t).unwrap();
+            let frame = sim.poll_frame().unwrap();
+            assert!(frame.is_some(), "frame {k}: none pending at t = {}", sim.now_s());
+            last_t = t;
+        }
     }
 }
