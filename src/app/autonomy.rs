@@ -17,7 +17,7 @@
 //!
 //! Planning runs inline (the headless runner and the benchmark: deterministic, in simulated
 //! time) or, in the console, on a planner thread of its own
-//! ([`Autonomy::set_planning_map_background`]), so one A* (about 140 ms across the Willow Garage
+//! ([`Autonomy::set_planning_map_background`]), so one A* (67 ms corner to corner on the Willow Garage
 //! map) never stalls the control loop. While a plan is on its way the local policy heads for the
 //! goal, as it does without a map; a plan for an old goal or an old request is dropped when it
 //! arrives. A planner thread that dies is a fault: the robot stops and says so.
