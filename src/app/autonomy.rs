@@ -365,6 +365,9 @@ impl Autonomy {
                 self.path.clear();
                 self.plan_failure = None;
                 self.rb.reset();
+                if let Some(il) = &mut self.il {
+                    il.reset();
+                }
             }
             Command::CancelGoal => {
                 self.goal = None;
@@ -373,6 +376,14 @@ impl Autonomy {
             Command::SetLocalPolicy(kind) => {
                 if *kind == LocalPolicyKind::Il && self.il.is_none() {
                     return Some("MORP-IL has no model loaded; staying on MORP-RB".into());
+                }
+                if *kind != self.local {
+                    // Switched on mid-run: the policy warm-starts its history from the next
+                    // frame and the command actually in effect (see `MorpIl::decide`).
+                    if let Some(il) = &mut self.il {
+                        il.reset();
+                    }
+                    self.rb.reset();
                 }
                 self.local = *kind;
             }

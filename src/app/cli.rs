@@ -43,6 +43,10 @@ pub enum Cmd {
     Replay(crate::app::cmd_replay::ReplayArgs),
     /// Check the robot before driving: config, motors, camera, disk.
     Preflight(crate::app::cmd_preflight::PreflightArgs),
+    /// MORP-IL models: import the original network, evaluate on demonstrations, inspect.
+    Policy(crate::app::cmd_policy::PolicyArgs),
+    /// Train MORP-IL: behaviour cloning on demonstrations, expert demonstrations, DAgger.
+    Train(crate::app::train::TrainArgs),
     /// Check a configuration file and print the resolved configuration.
     Config(ConfigArgs),
 }
@@ -95,6 +99,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
             crate::app::cmd_replay::run(&args, &cfg)
         }
         Cmd::Preflight(args) => crate::app::cmd_preflight::run(&args, &cfg),
+        Cmd::Policy(args) => crate::app::cmd_policy::run(&args, &cfg),
+        Cmd::Train(args) => crate::app::train::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Nav(args)) => crate::app::bench_nav::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Planning(args)) => crate::app::bench_planning::run(&args, &cfg),
         Cmd::Config(args) => {

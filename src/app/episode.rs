@@ -43,6 +43,9 @@ pub struct SensorBatch<'a> {
 pub trait Controller {
     /// Odometry and other streams, as they arrive (cheap; not timed).
     fn on_sensors(&mut self, _batch: &SensorBatch<'_>, _true_pose: Pose2) {}
+    /// Sees the simulator's ground truth just before each decision (untimed). Only privileged
+    /// controllers use it: the expert that teaches MORP-IL, and DAgger's labelling.
+    fn observe_truth(&mut self, _sim: &Simulator) {}
     /// Decide the next command from a depth frame. Timed.
     fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand;
     /// The pose estimate the controller navigates by (default: ground truth, as the paper's
@@ -192,6 +195,7 @@ pub fn run_episode(
                     goal,
                     last_command,
                 };
+                controller.observe_truth(sim);
                 let t0 = Instant::now();
                 let cmd = controller.decide(&frame, &state);
                 let dt = t0.elapsed().as_secs_f64();

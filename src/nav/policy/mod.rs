@@ -6,6 +6,7 @@
 //! time since it. [`limit_command`] applies the robot's speed and acceleration limits and is
 //! shared by all policies.
 
+pub mod il;
 pub mod rb;
 
 use crate::config::RobotConfig;

@@ -1,0 +1,242 @@
+//! Rollouts in the simulator that produce labelled demonstrations: the expert driving alone
+//! (demonstrations at scale, no human needed) and DAgger (the student drives, the expert labels).
+//!
+//! A rollout is one benchmark-style episode run by the lockstep runner with the full control
+//! stack ([`Autonomy`]), whose local-policy slot holds a [`LabellingPolicy`]: at every decision it
+//! records the state the student sees (MORP lanes, goal in `base_link`, the command in effect)
+//! with the privileged expert's command for that state, and executes either the expert's command
+//! (probability `beta`, or always without a student) or the student's. As in the paper's DAgger,
+//! every visited state gets the expert's label, whoever drove.
+
+use std::sync::{Arc, Mutex};
+
+use rand::{Rng, SeedableRng};
+
+use crate::app::autonomy::Autonomy;
+use crate::app::bench_nav::suites::Episode;
+use crate::app::episode::{run_episode, Controller, EpisodeParams, EpisodeResult, RobotState, SensorBatch};
+use crate::app::telemetry::{Command, LocalPolicyKind};
+use crate::config::{Config, RobotConfig};
+use crate::hw::sim::simulator::Simulator;
+use crate::hw::{Clock, DepthFrame, VelocityCommand};
+use crate::nav::depth::{CameraMount, Intrinsics};
+use crate::nav::geom::Pose2;
+use crate::nav::policy::il::{IlNet, MorpIl};
+use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
+
+use super::demos::NativeDemoWriter;
+use super::expert::{ExpertParams, PrivilegedExpert};
+
+#[derive(Debug)]
+struct LabelCell {
+    t_s: f64,
+    label: VelocityCommand,
+    writer: NativeDemoWriter,
+    student_steps: u64,
+    expert_steps: u64,
+}
+
+/// The local policy of a rollout: records (state, expert label), executes expert or student.
+struct LabellingPolicy {
+    student: Option<MorpIl>,
+    beta: f64,
+    rng: rand_chacha::ChaCha8Rng,
+    robot: RobotConfig,
+    cell: Arc<Mutex<LabelCell>>,
+}
+
+impl LocalPolicy for LabellingPolicy {
+    fn name(&self) -> &'static str {
+        "dagger"
+    }
+
+    fn decide(&mut self, input: &PolicyInput) -> VelocityCommand {
+        let Ok(mut cell) = self.cell.lock() else {
+            return VelocityCommand::STOP;
+        };
+        let label = cell.label;
+        let ranges: Vec<f64> = input.lanes.iter().map(|l| l.dead_end.range_m).collect();
+        let t = cell.t_s;
+        cell.writer
+            .push(t, input.goal_in_robot, input.last_command, label, &ranges);
+        // The student decides every step (its history must see every state), even when the
+        // expert's command is the one executed.
+        let student = self.student.as_mut().map(|s| s.decide(input));
+        let expert_drives = student.is_none() || self.rng.random::<f64>() < self.beta;
+        if expert_drives {
+            cell.expert_steps += 1;
+            limit_command(label, input.last_command, input.dt_s, &self.robot)
+        } else {
+            cell.student_steps += 1;
+            student.unwrap_or(VelocityCommand::STOP)
+        }
+    }
+
+    fn reset(&mut self) {
+        if let Some(s) = &mut self.student {
+            s.reset();
+        }
+    }
+}
+
+/// The episode controller of a rollout.
+pub struct RolloutController {
+    stack: Autonomy,
+    expert: PrivilegedExpert,
+    cell: Arc<Mutex<LabelCell>>,
+}
+
+impl Controller for RolloutController {
+    fn on_sensors(&mut self, batch: &SensorBatch<'_>, true_pose: Pose2) {
+        self.stack.on_sensors(batch, true_pose);
+    }
+
+    fn observe_truth(&mut self, sim: &Simulator) {
+        self.expert.observe(sim);
+        let label = self.expert.label();
+        if let Ok(mut c) = self.cell.lock() {
+            c.t_s = sim.now_s();
+            c.label = label;
+        }
+    }
+
+    fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
+        self.stack.decide(frame, state)
+    }
+
+    fn pose_estimate(&self, true_pose: Pose2) -> Pose2 {
+        self.stack.pose_estimate(true_pose)
+    }
+
+    fn depth_pixels(&mut self, intrinsics: &Intrinsics, mount: &CameraMount) -> Option<Vec<u32>> {
+        self.stack.depth_pixels(intrinsics, mount)
+    }
+}
+
+/// What one rollout produced.
+pub struct Rollout {
+    pub result: EpisodeResult,
+    pub demo: NativeDemoWriter,
+    pub student_steps: u64,
+    pub expert_steps: u64,
+}
+
+/// Runs one labelled episode. `student` drives with probability `1 - beta` (with no student the
+/// expert always drives).
+pub fn rollout(
+    cfg: &Config,
+    ep: &Episode,
+    student: Option<&IlNet>,
+    beta: f64,
+    params: &EpisodeParams,
+) -> anyhow::Result<Rollout> {
+    let mut cfg = cfg.clone();
+    cfg.sim.seed = ep.seed;
+    let mut sim = Simulator::new(&cfg, ep.scenario.clone())?;
+    let cell = Arc::new(Mutex::new(LabelCell {
+        t_s: 0.0,
+        label: VelocityCommand::STOP,
+        writer: NativeDemoWriter::new(cfg.morp.lanes),
+        student_steps: 0,
+        expert_steps: 0,
+    }));
+    let student = student
+        .map(|net| MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes))
+        .transpose()?;
+    let policy = LabellingPolicy {
+        student,
+        beta,
+        rng: rand_chacha::ChaCha8Rng::seed_from_u64(ep.seed ^ 0x9e37_79b9_7f4a_7c15),
+        robot: cfg.robot.clone(),
+        cell: cell.clone(),
+    };
+    let mut stack = Autonomy::new(&cfg)?;
+    stack.set_il_policy(Box::new(policy));
+    if let Some(refused) = stack.handle(&Command::SetLocalPolicy(LocalPolicyKind::Il), 0.0) {
+        anyhow::bail!("{refused}");
+    }
+    let expert = PrivilegedExpert::new(
+        &ep.scenario.world,
+        ep.scenario.start,
+        ep.goal.position(),
+        &cfg.robot,
+        ExpertParams::default(),
+    );
+    let mut ctl = RolloutController {
+        stack,
+        expert,
+        cell: cell.clone(),
+    };
+    let result = run_episode(&mut sim, &mut ctl, Some(ep.goal), params);
+    drop(ctl);
+    let cell = Arc::try_unwrap(cell)
+        .map_err(|_| anyhow::anyhow!("rollout state still shared"))?
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("rollout state poisoned"))?;
+    Ok(Rollout {
+        result,
+        demo: cell.writer,
+        student_steps: cell.student_steps,
+        expert_steps: cell.expert_steps,
+    })
+}
+
+/// Runs rollouts of `episodes` on up to `jobs` threads, in order of the input.
+pub fn rollouts(
+    cfg: &Config,
+    episodes: &[Episode],
+    student: Option<&IlNet>,
+    beta: f64,
+    params: &EpisodeParams,
+    jobs: usize,
+    progress: &(dyn Fn(usize, &Rollout) + Sync),
+) -> anyhow::Result<Vec<Rollout>> {
+    let jobs = jobs.clamp(1, 16);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<anyhow::Result<Rollout>>>> = Mutex::new((0..episodes.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..jobs {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(ep) = episodes.get(i) else { break };
+                let r = rollout(cfg, ep, student, beta, params);
+                if let Ok(r) = &r {
+                    progress(i, r);
+                }
+                if let Ok(mut all) = results.lock() {
+                    all[i] = Some(r);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a rollout thread panicked"))?
+        .into_iter()
+        .enumerate()
+        .map(|(i, r)| r.unwrap_or_else(|| Err(anyhow::anyhow!("rollout {i} did not run"))))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::bench_nav::suites::build_suite;
+    use crate::app::episode::Outcome;
+    use std::path::Path;
+
+    #[test]
+    fn the_expert_alone_reaches_the_goal_and_labels_every_decision() {
+        let cfg = Config::default();
+        let eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
+        let params = EpisodeParams {
+            platform_factor: 0.0,
+            ..EpisodeParams::default()
+        };
+        let r = rollout(&cfg, &eps[0], None, 1.0, &params).unwrap();
+        assert_eq!(r.result.outcome, Outcome::Success, "{:?}", r.result.contact);
+        assert!(r.demo.rows() > 100);
+        assert_eq!(r.student_steps, 0);
+        assert_eq!(r.expert_steps as usize, r.demo.rows());
+    }
+}

@@ -1,0 +1,370 @@
+//! Demonstrations: the original Gazebo CSVs and dpoom's own native CSVs, as labelled windows.
+//!
+//! - **Original** (`time,goal_x,goal_y,linear_x,angular_z,yaw,deadends` + 6 unnamed columns): one
+//!   row per MORP frame of a human joystick run. As the original `make_history_data`: the first
+//!   10 rows of each file are skipped, the label of the window ending at row t is the command of
+//!   row t+1, and windows run over `t in H-1 .. len-H` (23,072 windows for H = 4 on the 18 files).
+//! - **Native** (header starting `dpoom-native-demo`): one row per decision of a run in our
+//!   simulator, written by [`NativeDemoWriter`]: the goal in `base_link`, the command in effect,
+//!   the label (the expert's command for that state, which DAgger records even when the policy
+//!   drove) and the lanes' dead-end ranges. The window ending at row t is labelled with row t's
+//!   label.
+//!
+//! Parsing is strict: a malformed cell is an error naming the file, line and column.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+
+use crate::hw::VelocityCommand;
+use crate::nav::geom::{Point2, Pose2};
+use crate::nav::policy::il::{InputLayout, LayoutSpec, Step};
+
+/// Rows skipped at the start of each original file (`skip_data_front`).
+pub const ORIGINAL_SKIP_ROWS: usize = 10;
+/// First header cell of a native demonstration file.
+pub const NATIVE_MAGIC: &str = "dpoom-native-demo";
+
+/// One file of demonstrations, encoded for a layout.
+#[derive(Debug, Clone)]
+pub struct Demo {
+    pub path: PathBuf,
+    pub layout: InputLayout,
+    pub rows: Vec<DemoRow>,
+    /// How windows are labelled (see the module docs).
+    pub label_next_row: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct DemoRow {
+    pub step: Step,
+    pub label: [f32; 2],
+}
+
+/// A labelled training sample: the raw network input and the target (v, omega).
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub x: Vec<f32>,
+    pub y: [f32; 2],
+}
+
+impl Demo {
+    /// The labelled windows of this file for `spec` (which must have the file's layout).
+    pub fn windows(&self, spec: &LayoutSpec) -> anyhow::Result<Vec<Sample>> {
+        if spec.layout != self.layout {
+            bail!(
+                "{} holds {} demonstrations, the model reads the {} layout",
+                self.path.display(),
+                self.layout.as_str(),
+                spec.layout.as_str()
+            );
+        }
+        let h = spec.history;
+        let n = self.rows.len();
+        let (first, end) = if self.label_next_row {
+            (h.saturating_sub(1), n.saturating_sub(h))
+        } else {
+            (h.saturating_sub(1), n)
+        };
+        let mut out = Vec::with_capacity(end.saturating_sub(first));
+        let mut x = Vec::new();
+        for t in first..end {
+            let window: Vec<&Step> = self.rows[t + 1 - h..=t].iter().map(|r| &r.step).collect();
+            spec.encode(&window, &mut x)
+                .with_context(|| format!("{} row {t}", self.path.display()))?;
+            let y = if self.label_next_row {
+                self.rows[t + 1].label
+            } else {
+                self.rows[t].label
+            };
+            out.push(Sample { x: x.clone(), y });
+        }
+        Ok(out)
+    }
+}
+
+fn cell<'a>(cells: &[&'a str], i: usize, path: &Path, line: usize) -> anyhow::Result<&'a str> {
+    cells
+        .get(i)
+        .copied()
+        .with_context(|| format!("{}:{line}: missing column {}", path.display(), i + 1))
+}
+
+fn num(cells: &[&str], i: usize, path: &Path, line: usize) -> anyhow::Result<f64> {
+    let c = cell(cells, i, path, line)?;
+    let v: f64 = c
+        .trim()
+        .parse()
+        .with_context(|| format!("{}:{line}: column {} is `{c}`, not a number", path.display(), i + 1))?;
+    if !v.is_finite() {
+        bail!(
+            "{}:{line}: column {} is `{c}`, not a finite number",
+            path.display(),
+            i + 1
+        );
+    }
+    Ok(v)
+}
+
+/// Parses a demonstration file's text (either format, told apart by the header).
+pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>) -> anyhow::Result<Demo> {
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let Some((_, header)) = lines.next() else {
+        bail!("{} is empty", path.display());
+    };
+    let head: Vec<&str> = header.split(',').map(str::trim).collect();
+    if head.first() == Some(&NATIVE_MAGIC) {
+        let lanes = head.iter().filter(|h| h.starts_with("range_")).count();
+        if lanes == 0 {
+            bail!("{}: the header names no `range_*` columns", path.display());
+        }
+        let spec = spec_for_native.cloned().unwrap_or_else(|| LayoutSpec::native(4, lanes));
+        if spec.lanes != lanes {
+            bail!(
+                "{} has {lanes} lanes, the model reads {} lanes",
+                path.display(),
+                spec.lanes
+            );
+        }
+        let mut rows = Vec::new();
+        for (i, l) in lines {
+            let c: Vec<&str> = l.split(',').collect();
+            let line = i + 1;
+            let goal = Point2::new(num(&c, 1, path, line)?, num(&c, 2, path, line)?);
+            let cmd = VelocityCommand::new(num(&c, 3, path, line)?, num(&c, 4, path, line)?);
+            let label = [num(&c, 5, path, line)? as f32, num(&c, 6, path, line)? as f32];
+            let ranges = (0..lanes)
+                .map(|k| num(&c, 7 + k, path, line))
+                .collect::<anyhow::Result<Vec<f64>>>()?;
+            rows.push(DemoRow {
+                step: spec.native_step_ranges(ranges.into_iter(), goal, cmd),
+                label,
+            });
+        }
+        return Ok(Demo {
+            path: path.to_path_buf(),
+            layout: InputLayout::Native,
+            rows,
+            label_next_row: false,
+        });
+    }
+    if head.len() < 7 || head[..6] != ["time", "goal_x", "goal_y", "linear_x", "angular_z", "yaw"] {
+        bail!(
+            "{}: header `{header}` is neither the original demonstrations' \
+             (`time,goal_x,goal_y,linear_x,angular_z,yaw,deadends`) nor `{NATIVE_MAGIC},...`",
+            path.display()
+        );
+    }
+    let spec = LayoutSpec::original(1);
+    let mut rows = Vec::new();
+    for (i, l) in lines.skip(ORIGINAL_SKIP_ROWS) {
+        let c: Vec<&str> = l.split(',').collect();
+        let line = i + 1;
+        if c.len() != 13 {
+            bail!(
+                "{}:{line}: {} columns, the original demonstrations have 13",
+                path.display(),
+                c.len()
+            );
+        }
+        let (gx, gy) = (num(&c, 1, path, line)?, num(&c, 2, path, line)?);
+        let (v, w) = (num(&c, 3, path, line)?, num(&c, 4, path, line)?);
+        let yaw = num(&c, 5, path, line)?;
+        let px = (6..13)
+            .map(|k| {
+                let v = num(&c, k, path, line)?;
+                if !(0.0..=10_000.0).contains(&v) {
+                    bail!(
+                        "{}:{line}: dead-end {v} in column {} is out of range",
+                        path.display(),
+                        k + 1
+                    );
+                }
+                Ok(v as u32)
+            })
+            .collect::<anyhow::Result<Vec<u32>>>()?;
+        // goal_x/goal_y are goal minus robot: a robot at the origin with the goal at (gx, gy).
+        let step = spec.original_step(
+            &px,
+            Pose2::new(0.0, 0.0, yaw),
+            Point2::new(gx, gy),
+            VelocityCommand::new(v, w),
+        );
+        rows.push(DemoRow {
+            step,
+            label: [v as f32, w as f32],
+        });
+    }
+    Ok(Demo {
+        path: path.to_path_buf(),
+        layout: InputLayout::OriginalGazebo,
+        rows,
+        label_next_row: true,
+    })
+}
+
+/// Reads demonstration files; a folder stands for the `.csv` files in it (sorted).
+pub fn load_demos(paths: &[PathBuf], spec_for_native: Option<&LayoutSpec>) -> anyhow::Result<Vec<Demo>> {
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut inner: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("reading the folder {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|x| x == "csv"))
+                .collect();
+            inner.sort();
+            if inner.is_empty() {
+                bail!("{} holds no .csv demonstrations", p.display());
+            }
+            files.extend(inner);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    files
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+            parse_demo(&text, f, spec_for_native)
+        })
+        .collect()
+}
+
+/// Writes native demonstrations, one row per decision.
+#[derive(Debug, Clone)]
+pub struct NativeDemoWriter {
+    text: String,
+    rows: usize,
+}
+
+impl NativeDemoWriter {
+    pub fn new(lanes: usize) -> Self {
+        let mut text = format!("{NATIVE_MAGIC},goal_x_m,goal_y_m,cmd_v_mps,cmd_w_radps,label_v_mps,label_w_radps");
+        for k in 0..lanes {
+            let _ = write!(text, ",range_{k}_m");
+        }
+        text.push('\n');
+        Self { text, rows: 0 }
+    }
+
+    pub fn push(
+        &mut self,
+        t_s: f64,
+        goal_in_robot: Point2<f64>,
+        cmd: VelocityCommand,
+        label: VelocityCommand,
+        ranges_m: &[f64],
+    ) {
+        let _ = write!(
+            self.text,
+            "{t_s:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            goal_in_robot.x, goal_in_robot.y, cmd.linear_mps, cmd.angular_radps, label.linear_mps, label.angular_radps
+        );
+        for r in ranges_m {
+            let r = if r.is_finite() { *r } else { 0.0 };
+            let _ = write!(self.text, ",{r:.3}");
+        }
+        self.text.push('\n');
+        self.rows += 1;
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn text(&self) -> &str {
+        &self.text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn original_text(rows: usize) -> String {
+        let mut s = String::from("time,goal_x,goal_y,linear_x,angular_z,yaw,deadends\n");
+        for i in 0..rows {
+            let _ = writeln!(
+                s,
+                "{i},0.5,{},0.1,{},1.57,360,360,340,320,300,280,260",
+                9.0 - i as f64 * 0.01,
+                i as f64 * 0.001
+            );
+        }
+        s
+    }
+
+    #[test]
+    fn original_windows_follow_make_history_data() {
+        let d = parse_demo(&original_text(30), Path::new("a.csv"), None).unwrap();
+        assert_eq!(d.rows.len(), 20);
+        let spec = LayoutSpec::original(4);
+        let w = d.windows(&spec).unwrap();
+        // t in 3 .. 20 - 4 = 16 -> 13 windows.
+        assert_eq!(w.len(), 13);
+        // First window: rows 0..=3 (file rows 10..=13), label = row 4's command (file row 14).
+        assert!((w[0].y[1] - 0.014).abs() < 1e-6, "{:?}", w[0].y);
+        assert_eq!(w[0].x.len(), 48);
+        assert!((w[0].x[0] - 1.0).abs() < 1e-6); // 360 / 360
+        assert!((w[0].x[6] - 260.0 / 360.0).abs() < 1e-6);
+        // goal_y block: 4 values after the dead-ends (28) and commands (8), after goal_x (4).
+        assert!((w[0].x[40] - (9.0 - 0.10) as f32).abs() < 1e-5);
+        assert!((w[0].x[44] - 1.57).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_cells_name_file_line_and_column() {
+        let mut t = original_text(12);
+        t.push_str("1,2,x,4,5,6,7,8,9,10,11,12,13\n");
+        let e = parse_demo(&t, Path::new("bad.csv"), None).unwrap_err().to_string();
+        assert!(
+            e.contains("bad.csv:14") && e.contains("column 3") && e.contains("`x`"),
+            "{e}"
+        );
+        let e = parse_demo("a,b\n1,2\n", Path::new("h.csv"), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("h.csv") && e.contains("header"), "{e}");
+        let e = parse_demo("", Path::new("e.csv"), None).unwrap_err().to_string();
+        assert!(e.contains("empty"), "{e}");
+    }
+
+    #[test]
+    fn native_round_trip_and_labels_are_per_row() {
+        let mut w = NativeDemoWriter::new(3);
+        for i in 0..6 {
+            w.push(
+                i as f64 * 0.1,
+                Point2::new(2.0, 0.5),
+                VelocityCommand::new(0.1, 0.0),
+                VelocityCommand::new(0.2, i as f64 * 0.1),
+                &[1.0, 2.0, f64::NAN],
+            );
+        }
+        let d = parse_demo(w.text(), Path::new("n.csv"), None).unwrap();
+        assert_eq!(d.layout, InputLayout::Native);
+        let spec = LayoutSpec::native(4, 3);
+        let s = d.windows(&spec).unwrap();
+        assert_eq!(s.len(), 3);
+        assert!((s[0].y[1] - 0.3).abs() < 1e-6);
+        assert_eq!(&s[0].x[..3], &[1.0, 2.0, 0.0]);
+        assert!(d.windows(&LayoutSpec::original(4)).is_err());
+        assert!(parse_demo(w.text(), Path::new("n.csv"), Some(&LayoutSpec::native(4, 7))).is_err());
+    }
+
+    #[test]
+    fn the_original_files_give_the_documented_window_count() {
+        let dir = Path::new("../shared/data/dpoom/demos");
+        if !dir.is_dir() {
+            eprintln!("skipped: {} is absent", dir.display());
+            return;
+        }
+        let demos = load_demos(&[dir.to_path_buf()], None).unwrap();
+        assert_eq!(demos.len(), 18);
+        let spec = LayoutSpec::original(4);
+        let n: usize = demos.iter().map(|d| d.windows(&spec).unwrap().len()).sum();
+        assert_eq!(n, 23_072);
+    }
+}

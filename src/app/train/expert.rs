@@ -1,0 +1,368 @@
+//! The privileged expert: a teacher for MORP-IL that sees the simulator's ground truth.
+//!
+//! It knows the true robot pose, every static obstacle and every person's position and velocity,
+//! which the policy it teaches never sees (the policy only gets MORP's dead-ends). It plans a safe
+//! motion the way a dynamic-window planner does, on truth:
+//! - a cost-to-go field to the goal over the static world (8-connected Dijkstra on a 0.1 m grid,
+//!   cells closer than the robot's half-width plus a margin to an obstacle blocked), so it does not
+//!   get stuck in the concave traps a straight-line heuristic falls into;
+//! - candidate commands `(v, omega)` held for a short horizon, people moved at their true
+//!   velocity, scored by the cost-to-go at the end, the clearance along the way (people weigh
+//!   more) and a small preference for speed; a candidate that touches anything within the
+//!   horizon's first part is refused; if all are, it turns in place towards the clearer side.
+//!
+//! It labels states for behaviour cloning and DAgger ([`super::dagger`]) and drives the
+//! expert demonstrations. It is deterministic: the same truth gives the same label.
+
+use nalgebra::Vector2;
+
+use crate::config::RobotConfig;
+use crate::hw::sim::collide::{clearance_m, clearance_to_people_m, Footprint};
+use crate::hw::sim::simulator::Simulator;
+use crate::hw::sim::world::{Cylinder, World};
+use crate::hw::VelocityCommand;
+use crate::nav::geom::{wrap_angle, Point2, Pose2};
+use crate::nav::grid::MapLimits;
+
+/// Tuning of the expert.
+#[derive(Debug, Clone)]
+pub struct ExpertParams {
+    pub horizon_s: f64,
+    pub step_s: f64,
+    /// A candidate touching anything before this time is refused, seconds.
+    pub hard_horizon_s: f64,
+    /// Clearance below which a penalty grows, meters (people, statics).
+    pub people_margin_m: f64,
+    pub static_margin_m: f64,
+    pub grid_resolution_m: f64,
+    pub linear_steps: usize,
+    pub angular_steps: usize,
+    /// The expert's top turn rate (below the robot's, for smooth labels), rad/s.
+    pub max_angular_radps: f64,
+}
+
+impl Default for ExpertParams {
+    fn default() -> Self {
+        Self {
+            horizon_s: 2.4,
+            step_s: 0.2,
+            hard_horizon_s: 1.6,
+            people_margin_m: 0.45,
+            static_margin_m: 0.2,
+            grid_resolution_m: 0.1,
+            linear_steps: 6,
+            angular_steps: 15,
+            max_angular_radps: 1.2,
+        }
+    }
+}
+
+/// Cost-to-go to the goal over the static world, meters of path.
+#[derive(Debug, Clone)]
+struct CostField {
+    limits: MapLimits,
+    cost: Vec<f64>,
+}
+
+impl CostField {
+    fn build(world: &World, start: Point2<f64>, goal: Point2<f64>, robot: &RobotConfig, res: f64) -> Self {
+        let (mut x0, mut y0, mut x1, mut y1) = (
+            start.x.min(goal.x),
+            start.y.min(goal.y),
+            start.x.max(goal.x),
+            start.y.max(goal.y),
+        );
+        if let Some([a, b, c, d]) = world.extent_m() {
+            x0 = x0.min(a);
+            y0 = y0.min(b);
+            x1 = x1.max(c);
+            y1 = y1.max(d);
+        }
+        let margin = 2.0;
+        let (x0, y0) = (x0 - margin, y0 - margin);
+        let w = (((x1 + margin - x0) / res).ceil() as usize).clamp(1, 2000);
+        let h = (((y1 + margin - y0) / res).ceil() as usize).clamp(1, 2000);
+        let limits = MapLimits::new(w, h, res, x0, y0);
+        let point = Footprint {
+            length_m: 0.0,
+            width_m: 0.0,
+            offset_x_m: 0.0,
+        };
+        let inflate = robot.footprint_width_m.max(robot.footprint_length_m) / 2.0 + 0.05;
+        let blocked: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let c = limits.center_of(limits.cell_at_index(i));
+                clearance_m(world, &[], Pose2::new(c.x, c.y, 0.0), &point) < inflate
+            })
+            .collect();
+        let mut cost = vec![f64::INFINITY; w * h];
+        let mut heap = std::collections::BinaryHeap::new();
+        if let Some(gi) = limits.cell_of(goal).and_then(|c| limits.index(c)) {
+            cost[gi] = 0.0;
+            heap.push(std::cmp::Reverse((Ord64(0.0), gi)));
+        }
+        let diag = std::f64::consts::SQRT_2 * res;
+        while let Some(std::cmp::Reverse((Ord64(d), i))) = heap.pop() {
+            if d > cost[i] {
+                continue;
+            }
+            let cell = limits.cell_at_index(i);
+            for (dc, dr, step) in [
+                (1, 0, res),
+                (-1, 0, res),
+                (0, 1, res),
+                (0, -1, res),
+                (1, 1, diag),
+                (1, -1, diag),
+                (-1, 1, diag),
+                (-1, -1, diag),
+            ] {
+                let Some(n) = limits.offset(cell, dc, dr).and_then(|c| limits.index(c)) else {
+                    continue;
+                };
+                // The goal cell may be near an obstacle; leaving it is always allowed.
+                if blocked[n] {
+                    continue;
+                }
+                let nd = d + step;
+                if nd < cost[n] {
+                    cost[n] = nd;
+                    heap.push(std::cmp::Reverse((Ord64(nd), n)));
+                }
+            }
+        }
+        Self { limits, cost }
+    }
+
+    /// Cost at a point: the cell's value, or (blocked or outside) the straight-line distance plus
+    /// a penalty, so it still orders candidates.
+    fn at(&self, p: Point2<f64>, goal: Point2<f64>) -> f64 {
+        let direct = (p - goal).norm();
+        match self.limits.cell_of(p).and_then(|c| self.limits.index(c)) {
+            Some(i) if self.cost[i].is_finite() => self.cost[i],
+            _ => direct + 3.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+struct Ord64(f64);
+impl Eq for Ord64 {}
+impl Ord for Ord64 {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&o.0)
+    }
+}
+
+/// The expert for one episode (one world and goal).
+#[derive(Debug, Clone)]
+pub struct PrivilegedExpert {
+    params: ExpertParams,
+    robot: RobotConfig,
+    footprint: Footprint,
+    world: World,
+    goal: Point2<f64>,
+    field: CostField,
+    pose: Pose2,
+    people: Vec<Cylinder>,
+    people_velocity: Vec<Vector2<f64>>,
+}
+
+impl PrivilegedExpert {
+    pub fn new(world: &World, start: Pose2, goal: Point2<f64>, robot: &RobotConfig, params: ExpertParams) -> Self {
+        // Only static geometry matters to the cost field; people are handled by the rollouts.
+        let field = CostField::build(world, start.position(), goal, robot, params.grid_resolution_m);
+        Self {
+            footprint: Footprint::from_config(robot),
+            robot: robot.clone(),
+            world: world.clone(),
+            goal,
+            field,
+            pose: start,
+            people: Vec::new(),
+            people_velocity: Vec::new(),
+            params,
+        }
+    }
+
+    /// Reads the truth it plans on.
+    pub fn observe(&mut self, sim: &Simulator) {
+        self.pose = sim.true_pose();
+        self.people.clear();
+        self.people.extend_from_slice(sim.people());
+        self.people_velocity = sim.people_velocities();
+    }
+
+    /// Sets the truth directly (tests).
+    pub fn observe_parts(&mut self, pose: Pose2, people: &[Cylinder], velocities: &[Vector2<f64>]) {
+        self.pose = pose;
+        self.people = people.to_vec();
+        self.people_velocity = velocities.to_vec();
+    }
+
+    /// The expert's command for the observed state.
+    pub fn label(&self) -> VelocityCommand {
+        let p = &self.params;
+        let max_v = self.robot.max_linear_mps;
+        let max_w = p.max_angular_radps.min(self.robot.max_angular_radps);
+        let steps = (p.horizon_s / p.step_s).round().max(1.0) as usize;
+        let mut best: Option<(f64, VelocityCommand)> = None;
+        let mut moved: Vec<Cylinder> = self.people.clone();
+        for iv in 0..p.linear_steps {
+            let v = max_v * iv as f64 / (p.linear_steps - 1).max(1) as f64;
+            for iw in 0..p.angular_steps {
+                let w = -max_w + 2.0 * max_w * iw as f64 / (p.angular_steps - 1).max(1) as f64;
+                let mut pose = self.pose;
+                let mut penalty = 0.0;
+                let mut refused = false;
+                for k in 1..=steps {
+                    let t = k as f64 * p.step_s;
+                    pose = integrate(pose, v, w, p.step_s);
+                    for (m, (orig, vel)) in moved.iter_mut().zip(self.people.iter().zip(&self.people_velocity)) {
+                        m.x_m = orig.x_m + vel.x * t;
+                        m.y_m = orig.y_m + vel.y * t;
+                    }
+                    let c_people = clearance_to_people_m(&moved, pose, &self.footprint);
+                    let c_static = clearance_m(&self.world, &[], pose, &self.footprint);
+                    if (c_people.min(c_static) <= 0.02) && t <= p.hard_horizon_s + 1e-9 {
+                        refused = true;
+                        break;
+                    }
+                    // Near-term clearance matters more than the far end of the horizon.
+                    let weight = 1.0 / (1.0 + t);
+                    penalty += weight * 4.0 * (p.people_margin_m - c_people).max(0.0);
+                    penalty += weight * 2.0 * (p.static_margin_m - c_static).max(0.0);
+                }
+                if refused {
+                    continue;
+                }
+                let ctg = self.field.at(pose.position(), self.goal);
+                // Facing the goal's descent direction at the end breaks ties between arcs.
+                let ahead = integrate(pose, 0.2, 0.0, 1.0).position();
+                let facing = (self.field.at(ahead, self.goal) - ctg) * 0.5;
+                let score = ctg + facing + penalty - 0.2 * v;
+                if best.is_none_or(|(s, _)| score < s) {
+                    best = Some((score, VelocityCommand::new(v, w)));
+                }
+            }
+        }
+        match best {
+            Some((_, cmd)) => cmd,
+            None => {
+                // Boxed in: turn in place towards the side with more room.
+                let side = |w: f64| {
+                    let pose = integrate(self.pose, 0.0, w, 0.5);
+                    let ahead = integrate(pose, 0.3, 0.0, 1.0);
+                    clearance_m(&self.world, &self.people, ahead, &self.footprint)
+                };
+                let w = if side(max_w) >= side(-max_w) { max_w } else { -max_w };
+                VelocityCommand::new(0.0, w * 0.6)
+            }
+        }
+    }
+
+    /// Heading error to the goal (diagnostics).
+    pub fn bearing_to_goal_rad(&self) -> f64 {
+        let d = self.goal - self.pose.position();
+        wrap_angle(d.y.atan2(d.x) - self.pose.yaw_rad)
+    }
+}
+
+fn integrate(p: Pose2, v: f64, w: f64, dt: f64) -> Pose2 {
+    if w.abs() < 1e-9 {
+        Pose2::new(
+            p.x_m + v * dt * p.yaw_rad.cos(),
+            p.y_m + v * dt * p.yaw_rad.sin(),
+            p.yaw_rad,
+        )
+    } else {
+        let yaw = p.yaw_rad + w * dt;
+        let r = v / w;
+        Pose2::new(
+            p.x_m + r * (yaw.sin() - p.yaw_rad.sin()),
+            p.y_m - r * (yaw.cos() - p.yaw_rad.cos()),
+            wrap_angle(yaw),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hw::sim::world::BoxObstacle;
+
+    fn world_with_box() -> World {
+        let mut w = World::empty("t");
+        w.boxes.push(BoxObstacle {
+            center_x_m: 2.0,
+            center_y_m: 0.0,
+            yaw_rad: 0.0,
+            size_x_m: 0.3,
+            size_y_m: 2.0,
+            height_m: 0.5,
+            base_z_m: 0.0,
+        });
+        w
+    }
+
+    #[test]
+    fn drives_at_the_goal_in_the_open_and_around_a_box() {
+        let robot = RobotConfig::default();
+        let open = PrivilegedExpert::new(
+            &World::empty("o"),
+            Pose2::IDENTITY,
+            Point2::new(5.0, 0.0),
+            &robot,
+            ExpertParams::default(),
+        );
+        let c = open.label();
+        assert!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.2, "{c:?}");
+        // A wall of a box straight ahead at 1.7 m: it turns to one side and keeps moving.
+        let mut e = PrivilegedExpert::new(
+            &world_with_box(),
+            Pose2::new(0.3, 0.0, 0.0),
+            Point2::new(5.0, 0.0),
+            &robot,
+            ExpertParams::default(),
+        );
+        let mut pose = Pose2::new(0.3, 0.0, 0.0);
+        for _ in 0..200 {
+            e.observe_parts(pose, &[], &[]);
+            let c = e.label();
+            pose = integrate(pose, c.linear_mps, c.angular_radps, 0.1);
+            assert!(
+                clearance_m(&world_with_box(), &[], pose, &Footprint::from_config(&robot)) > 0.0,
+                "hit the box at {pose:?}"
+            );
+        }
+        assert!(pose.x_m > 3.0, "did not get past the box: {pose:?}");
+    }
+
+    #[test]
+    fn yields_to_a_person_walking_into_its_path() {
+        let robot = RobotConfig::default();
+        let mut e = PrivilegedExpert::new(
+            &World::empty("o"),
+            Pose2::IDENTITY,
+            Point2::new(5.0, 0.0),
+            &robot,
+            ExpertParams::default(),
+        );
+        let person = Cylinder {
+            x_m: 0.9,
+            y_m: 0.0,
+            radius_m: 0.2,
+            height_m: 1.7,
+        };
+        e.observe_parts(Pose2::IDENTITY, &[person], &[Vector2::new(-0.5, 0.0)]);
+        let c = e.label();
+        // Straight ahead at full speed would meet the person within a second.
+        assert!(!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.1), "{c:?}");
+    }
+
+    #[test]
+    fn integrate_matches_a_circle() {
+        let p = integrate(Pose2::IDENTITY, 1.0, 1.0, std::f64::consts::PI);
+        assert!((p.x_m).abs() < 1e-9 && (p.y_m - 2.0).abs() < 1e-9);
+    }
+}

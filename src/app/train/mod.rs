@@ -1,0 +1,429 @@
+//! `dpoom train`: MORP-IL from demonstrations (behaviour cloning), then DAgger.
+//!
+//! - [`demos`]: the original CSVs and our native demonstration files.
+//! - [`fit`]: behaviour cloning (Adam, MSE, validation split by file, early stopping, seed).
+//! - [`expert`]: the privileged expert that labels states in the simulator.
+//! - [`dagger`]: labelled rollouts (expert alone, or student + expert).
+//!
+//! A typical run, which is how `models/morp-il-native.safetensors` was made:
+//! `dpoom train --expert-episodes 40 --dagger --iterations 3 --out models/morp-il-native.safetensors`
+//! generates expert demonstrations on training seeds of the paper suites (never the
+//! benchmark's seed), clones them, then runs DAgger: each iteration rolls the current policy out
+//! (the expert drives with probability beta), labels every visited state, aggregates and
+//! retrains from the previous model. Loss curves go to `--curves DIR` as CSV and SVG.
+
+pub mod dagger;
+pub mod demos;
+pub mod expert;
+pub mod fit;
+
+use std::fmt::Write as _;
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use crate::app::bench_nav::suites::{build_suite, Episode};
+use crate::app::episode::{EpisodeParams, Outcome};
+use crate::config::Config;
+use crate::nav::policy::il::{IlNet, InputLayout, LayoutSpec, ModelMeta};
+
+use demos::{load_demos, parse_demo, Demo, Sample};
+use fit::{fit, EpochRow, FitParams, FitReport};
+
+#[derive(Debug, Clone, Args)]
+pub struct TrainArgs {
+    /// Demonstration files or folders (original CSVs or dpoom native CSVs).
+    #[arg(long, num_args = 1.., value_name = "PATH")]
+    pub demos: Vec<PathBuf>,
+    /// Generate this many expert demonstrations in the simulator first (native layout).
+    #[arg(long, default_value_t = 0)]
+    pub expert_episodes: usize,
+    /// Suites the expert and DAgger episodes come from (comma-separated).
+    #[arg(long, default_value = "paper-static,paper-dynamic")]
+    pub suites: String,
+    /// History length H.
+    #[arg(long, default_value_t = 4)]
+    pub history: usize,
+    /// Where the model goes (safetensors).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from this model instead of a fresh network.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Run DAgger after behaviour cloning.
+    #[arg(long)]
+    pub dagger: bool,
+    #[arg(long, default_value_t = 3)]
+    pub iterations: usize,
+    /// Rollouts per DAgger iteration.
+    #[arg(long, default_value_t = 20)]
+    pub episodes_per_iteration: usize,
+    /// Probability that the expert's command is executed during DAgger rollouts.
+    #[arg(long, default_value_t = 0.25)]
+    pub beta: f64,
+    /// Epochs of retraining per DAgger iteration (cap; early stopping applies).
+    #[arg(long, default_value_t = 60)]
+    pub dagger_epochs: usize,
+    #[arg(long, default_value_t = FitParams::default().max_epochs)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = FitParams::default().learning_rate)]
+    pub lr: f64,
+    #[arg(long, default_value_t = FitParams::default().batch)]
+    pub batch: usize,
+    #[arg(long, default_value_t = FitParams::default().patience)]
+    pub patience: usize,
+    #[arg(long, default_value_t = FitParams::default().seed)]
+    pub seed: u64,
+    /// Files held out for validation; by default every fifth file (by name order) is.
+    #[arg(long, num_args = 1.., value_name = "FILE")]
+    pub val_files: Vec<PathBuf>,
+    /// Folder for the loss curves (CSV + SVG).
+    #[arg(long)]
+    pub curves: Option<PathBuf>,
+    /// Folder where generated demonstrations are kept (native CSVs).
+    #[arg(long)]
+    pub save_demos: Option<PathBuf>,
+    /// Rollout threads.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+}
+
+/// Episodes for training: the named suites on seeds far from the benchmark's (1), so the
+/// policy is never trained on the scenarios it is scored on.
+pub fn training_episodes(suites: &str, first_seed: u64, count: usize, data: &Path) -> anyhow::Result<Vec<Episode>> {
+    let names: Vec<&str> = suites.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    if names.is_empty() {
+        bail!("--suites is empty");
+    }
+    let mut out = Vec::new();
+    let mut seed = first_seed;
+    while out.len() < count {
+        for name in &names {
+            for ep in build_suite(name, seed, None, data)? {
+                if out.len() < count {
+                    out.push(ep);
+                }
+            }
+        }
+        seed += 1;
+    }
+    Ok(out)
+}
+
+fn split(
+    demos: &[Demo],
+    val_files: &[PathBuf],
+    spec: &LayoutSpec,
+) -> anyhow::Result<(Vec<Sample>, Vec<Sample>, usize)> {
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    let mut n_val = 0;
+    for (i, d) in demos.iter().enumerate() {
+        let is_val = if val_files.is_empty() {
+            demos.len() >= 2 && i % 5 == 4
+        } else {
+            val_files.iter().any(|v| v == &d.path || d.path.ends_with(v))
+        };
+        let w = d.windows(spec)?;
+        if is_val {
+            n_val += 1;
+            val.extend(w);
+        } else {
+            train.extend(w);
+        }
+    }
+    Ok((train, val, n_val))
+}
+
+fn progress_printer(label: String) -> impl FnMut(&EpochRow, &FitParams) {
+    let tty = std::io::stderr().is_terminal();
+    move |row, p| {
+        let frac = row.epoch as f64 / p.max_epochs.max(1) as f64;
+        let bar: String = (0..30)
+            .map(|i| if (i as f64) < frac * 30.0 { '#' } else { '.' })
+            .collect();
+        let line = format!(
+            "{label} epoch {:>4}/{} [{bar}] train {:.4} val {:.4} (v {:.4}, omega {:.4}){}",
+            row.epoch,
+            p.max_epochs,
+            row.train_rmse,
+            row.val_rmse,
+            row.val_rmse_v,
+            row.val_rmse_omega,
+            if row.best { " *" } else { "" }
+        );
+        if tty {
+            eprint!("\r{line}\x1b[K");
+        } else if row.epoch == 1 || row.epoch % 10 == 0 {
+            eprintln!("{line}");
+        }
+    }
+}
+
+/// The loss curves as CSV, one row per epoch of each stage.
+pub fn curves_csv(stages: &[(String, Vec<EpochRow>)]) -> String {
+    let mut s = String::from("stage,epoch,train_rmse,val_rmse,val_rmse_v,val_rmse_omega,best\n");
+    for (name, curve) in stages {
+        for r in curve {
+            let _ = writeln!(
+                s,
+                "{name},{},{:.6},{:.6},{:.6},{:.6},{}",
+                r.epoch, r.train_rmse, r.val_rmse, r.val_rmse_v, r.val_rmse_omega, r.best as u8
+            );
+        }
+    }
+    s
+}
+
+/// The loss curves as an SVG line chart (train and validation RMSE per epoch, stages joined).
+pub fn curves_svg(stages: &[(String, Vec<EpochRow>)]) -> String {
+    let all: Vec<(f64, f64)> = stages
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|r| (r.train_rmse, r.val_rmse)))
+        .collect();
+    let n = all.len().max(2);
+    let top = all
+        .iter()
+        .flat_map(|(a, b)| [*a, *b])
+        .filter(|v| v.is_finite())
+        .fold(1e-6, f64::max);
+    let (w, h, pad) = (640.0, 320.0, 40.0);
+    let x = |i: usize| pad + (w - 2.0 * pad) * i as f64 / (n - 1) as f64;
+    let y = |v: f64| h - pad - (h - 2.0 * pad) * (v / top).clamp(0.0, 1.0);
+    let line = |pick: &dyn Fn(&(f64, f64)) -> f64| {
+        all.iter()
+            .enumerate()
+            .filter(|(_, p)| pick(p).is_finite())
+            .map(|(i, p)| format!("{:.1},{:.1}", x(i), y(pick(p))))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\">\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\
+         <text x=\"{pad}\" y=\"20\">MORP-IL training: RMSE per epoch (black train, red validation; max {top:.4})</text>\
+         <polyline fill=\"none\" stroke=\"black\" points=\"{}\"/><polyline fill=\"none\" stroke=\"red\" points=\"{}\"/>",
+        line(&|p| p.0),
+        line(&|p| p.1)
+    );
+    let mut offset = 0;
+    for (name, c) in stages {
+        let _ = write!(
+            s,
+            "<line x1=\"{0:.1}\" x2=\"{0:.1}\" y1=\"{1}\" y2=\"{2}\" stroke=\"#999\" stroke-dasharray=\"3,3\"/>\
+             <text x=\"{3:.1}\" y=\"{4}\">{name}</text>",
+            x(offset),
+            pad,
+            h - pad,
+            x(offset) + 3.0,
+            h - pad + 14.0
+        );
+        offset += c.len();
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Writes a model file atomically (a `.part` file renamed into place).
+pub fn save_model_file(net: &IlNet, path: &Path) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let bytes = net.to_bytes()?;
+    let tmp = path.with_extension("safetensors.part");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+    Ok(())
+}
+
+/// Loads a model file.
+pub fn load_model(path: &Path) -> anyhow::Result<IlNet> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading the model {}", path.display()))?;
+    Ok(IlNet::from_bytes(&bytes, &path.display().to_string())?)
+}
+
+/// Expert or DAgger rollouts turned into demonstrations (and saved when asked).
+fn rollouts_as_demos(
+    cfg: &Config,
+    episodes: &[Episode],
+    student: Option<&IlNet>,
+    beta: f64,
+    jobs: usize,
+    tag: &str,
+    save: Option<&Path>,
+) -> anyhow::Result<(Vec<Demo>, f64)> {
+    let params = EpisodeParams::default();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let total = episodes.len();
+    let rs = dagger::rollouts(cfg, episodes, student, beta, &params, jobs, &|_, r| {
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        eprintln!(
+            "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states",
+            r.result.outcome,
+            r.result.sim_s,
+            r.demo.rows()
+        );
+    })?;
+    let successes = rs.iter().filter(|r| r.result.outcome == Outcome::Success).count();
+    let spec = LayoutSpec::native(4, cfg.morp.lanes);
+    let mut out = Vec::new();
+    for (ep, r) in episodes.iter().zip(&rs) {
+        let name = format!("{tag}-{}.csv", ep.name.replace(['/', ' '], "_"));
+        let path = match save {
+            Some(dir) => {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                let p = dir.join(&name);
+                std::fs::write(&p, r.demo.text()).with_context(|| format!("writing {}", p.display()))?;
+                p
+            }
+            None => PathBuf::from(name),
+        };
+        out.push(parse_demo(r.demo.text(), &path, Some(&spec))?);
+    }
+    Ok((out, successes as f64 / total.max(1) as f64))
+}
+
+pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
+    if args.history == 0 {
+        bail!("--history must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&args.beta) {
+        bail!("--beta {} must lie in [0, 1]", args.beta);
+    }
+    let data = PathBuf::from("../shared/data");
+    let native_spec = LayoutSpec::native(args.history, cfg.morp.lanes);
+    let mut demos = load_demos(&args.demos, Some(&native_spec))?;
+    let mut next_seed = 1000 + args.seed * 100;
+    if args.expert_episodes > 0 {
+        let eps = training_episodes(&args.suites, next_seed, args.expert_episodes, &data)?;
+        next_seed += 1 + args.expert_episodes as u64;
+        let (d, rate) = rollouts_as_demos(cfg, &eps, None, 1.0, args.jobs, "expert", args.save_demos.as_deref())?;
+        eprintln!("expert: success rate {rate:.2} over {} episodes", eps.len());
+        demos.extend(d);
+    }
+    if demos.is_empty() {
+        bail!("no demonstrations: give --demos or --expert-episodes");
+    }
+    let layout = demos[0].layout;
+    if let Some(d) = demos.iter().find(|d| d.layout != layout) {
+        bail!(
+            "{} holds {} demonstrations but {} holds {}: train on one layout at a time",
+            d.path.display(),
+            d.layout.as_str(),
+            demos[0].path.display(),
+            layout.as_str()
+        );
+    }
+    if args.dagger && layout != InputLayout::Native {
+        bail!("DAgger runs in our simulator and needs native demonstrations (use --expert-episodes)");
+    }
+    let spec = match layout {
+        InputLayout::Native => native_spec,
+        InputLayout::OriginalGazebo => LayoutSpec::original(args.history),
+    };
+    let params = FitParams {
+        max_epochs: args.epochs,
+        learning_rate: args.lr,
+        batch: args.batch,
+        patience: args.patience,
+        seed: args.seed,
+    };
+    let start = args.init.as_deref().map(load_model).transpose()?;
+    let sources: Vec<String> = demos.iter().map(|d| d.path.display().to_string()).collect();
+    let meta = ModelMeta::original_shape(
+        spec.clone(),
+        &format!(
+            "dpoom train (seed {}, H {}, {} demonstration files{})",
+            args.seed,
+            args.history,
+            sources.len(),
+            if args.dagger { ", DAgger" } else { "" }
+        ),
+    );
+    let (train, val, n_val) = split(&demos, &args.val_files, &spec)?;
+    eprintln!(
+        "behaviour cloning: {} training windows, {} validation windows ({n_val} of {} files held out)",
+        train.len(),
+        val.len(),
+        demos.len()
+    );
+    let (mut net, report) = fit(
+        start.as_ref(),
+        meta,
+        &train,
+        &val,
+        &params,
+        &mut progress_printer("bc".into()),
+    )?;
+    eprintln!();
+    let mut stages: Vec<(String, Vec<EpochRow>)> = vec![("bc".into(), report.curve.clone())];
+    let mut summary = vec![stage_json("bc", &report, None)];
+    if args.dagger {
+        for it in 1..=args.iterations {
+            let eps = training_episodes(&args.suites, next_seed, args.episodes_per_iteration, &data)?;
+            next_seed += 1 + args.episodes_per_iteration as u64;
+            let tag = format!("dagger{it}");
+            let (d, rate) = rollouts_as_demos(
+                cfg,
+                &eps,
+                Some(&net),
+                args.beta,
+                args.jobs,
+                &tag,
+                args.save_demos.as_deref(),
+            )?;
+            eprintln!("{tag}: success rate of the mixed policy {rate:.2}");
+            demos.extend(d);
+            let (train, val, _) = split(&demos, &args.val_files, &spec)?;
+            let p = FitParams {
+                max_epochs: args.dagger_epochs,
+                ..params.clone()
+            };
+            let (n, rep) = fit(
+                Some(&net),
+                net.meta().clone(),
+                &train,
+                &val,
+                &p,
+                &mut progress_printer(tag.clone()),
+            )?;
+            eprintln!();
+            net = n;
+            summary.push(stage_json(&tag, &rep, Some(rate)));
+            stages.push((tag, rep.curve));
+        }
+    }
+    save_model_file(&net, &args.out)?;
+    if let Some(dir) = &args.curves {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let csv = curves_csv(&stages);
+        std::fs::write(dir.join("loss.csv"), csv).with_context(|| format!("writing {}", dir.display()))?;
+        std::fs::write(dir.join("loss.svg"), curves_svg(&stages))
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    let out = serde_json::json!({
+        "model": args.out.display().to_string(),
+        "layout": spec.layout.as_str(),
+        "history": spec.history,
+        "lanes": spec.lanes,
+        "validation_rmse": net.meta().validation_rmse,
+        "stages": summary,
+    });
+    let mut stdout = std::io::stdout();
+    writeln!(stdout, "{}", serde_json::to_string_pretty(&out)?)?;
+    Ok(())
+}
+
+fn stage_json(name: &str, r: &FitReport, rollout_success: Option<f64>) -> serde_json::Value {
+    serde_json::json!({
+        "stage": name,
+        "epochs": r.curve.len(),
+        "best_epoch": r.best_epoch,
+        "val_rmse_v": r.best_val_rmse[0],
+        "val_rmse_omega": r.best_val_rmse[1],
+        "train_samples": r.train_samples,
+        "val_samples": r.val_samples,
+        "rollout_success": rollout_success,
+    })
+}

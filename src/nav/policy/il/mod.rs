@@ -1,0 +1,213 @@
+//! MORP-IL: the imitation-learned local policy (the paper's section on MORP-IL).
+//!
+//! - [`layout`]: the input vector (`[s, o, a]` over H steps), the two encodings (the original
+//!   Gazebo network's and our native one) and the history window.
+//! - [`model`]: the MLP ([`IlNet`], candle), its safetensors format with the layout in the
+//!   metadata.
+//! - [`MorpIl`]: the [`LocalPolicy`] on MORP lanes (native layout), which the control stack
+//!   switches to live.
+//!
+//! Training (behaviour cloning, the privileged expert, DAgger) and the original network's
+//! Gazebo-camera controller live in `app` (`app::train`, `app::il_original`) since they drive the
+//! simulator; this module only decides.
+
+pub mod layout;
+pub mod model;
+
+pub use layout::{History, InputLayout, LayoutError, LayoutSpec, Step};
+pub use model::{IlNet, ModelError, ModelMeta, PredictScratch};
+
+use crate::config::RobotConfig;
+use crate::hw::VelocityCommand;
+use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
+
+/// Why a model cannot drive this robot.
+#[derive(Debug, thiserror::Error)]
+pub enum IlError {
+    #[error(
+        "model has the {found} input layout; the MORP-IL policy on MORP lanes needs `native` \
+         (the original network runs only with `--policy il-original`)"
+    )]
+    Layout { found: &'static str },
+    #[error("model reads {model} lanes but MORP is configured with {morp} (morp.lanes)")]
+    Lanes { model: usize, morp: usize },
+}
+
+/// The MORP-IL local policy.
+#[derive(Debug, Clone)]
+pub struct MorpIl {
+    net: IlNet,
+    robot: RobotConfig,
+    history: History,
+    input: Vec<f32>,
+    scratch: PredictScratch,
+    /// Set when a decision could not be made (the robot was stopped), cleared by the next one.
+    last_error: Option<String>,
+}
+
+impl MorpIl {
+    /// `morp_lanes` is the lane count MORP is configured with; the model must read as many.
+    pub fn new(net: IlNet, robot: RobotConfig, morp_lanes: usize) -> Result<Self, IlError> {
+        let spec = &net.meta().input;
+        if spec.layout != InputLayout::Native {
+            return Err(IlError::Layout {
+                found: spec.layout.as_str(),
+            });
+        }
+        if spec.lanes != morp_lanes {
+            return Err(IlError::Lanes {
+                model: spec.lanes,
+                morp: morp_lanes,
+            });
+        }
+        Ok(Self {
+            net,
+            robot,
+            history: History::default(),
+            input: Vec::new(),
+            scratch: PredictScratch::default(),
+            last_error: None,
+        })
+    }
+
+    pub fn net(&self) -> &IlNet {
+        &self.net
+    }
+
+    /// The raw network input of the last decision (what DAgger labels).
+    pub fn last_input(&self) -> &[f32] {
+        &self.input
+    }
+
+    pub fn last_error(&self) -> Option<&str> {
+        self.last_error.as_deref()
+    }
+
+    /// The network's wanted command for `input`, before the robot's limits (updates the
+    /// history). `None` when the input does not fit the model.
+    pub fn wanted(&mut self, input: &PolicyInput) -> Option<VelocityCommand> {
+        let spec = &self.net.meta().input;
+        let h = spec.history;
+        let step = spec.native_step(input.lanes, input.goal_in_robot, input.last_command);
+        self.history.push(step, h);
+        let window = self.history.window();
+        let spec = self.net.meta().input.clone();
+        let out = spec
+            .encode(&window, &mut self.input)
+            .map_err(|e| e.to_string())
+            .and_then(|()| {
+                self.net
+                    .predict(&self.input, &mut self.scratch)
+                    .map_err(|e| e.to_string())
+            });
+        match out {
+            Ok([v, w]) => {
+                self.last_error = None;
+                Some(VelocityCommand::new(v as f64, w as f64))
+            }
+            Err(e) => {
+                self.last_error = Some(e);
+                None
+            }
+        }
+    }
+}
+
+impl LocalPolicy for MorpIl {
+    fn name(&self) -> &'static str {
+        "morp-il"
+    }
+
+    /// Decides from the newest lanes. The first decision after [`LocalPolicy::reset`] (a new
+    /// goal, or the policy switched on mid-run) warm-starts the history with the current step and
+    /// the command actually in effect, so switching from MORP-RB does not start from zeros.
+    fn decide(&mut self, input: &PolicyInput) -> VelocityCommand {
+        match self.wanted(input) {
+            Some(w) => limit_command(w, input.last_command, input.dt_s, &self.robot),
+            None => limit_command(VelocityCommand::STOP, input.last_command, input.dt_s, &self.robot),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.history.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nav::geom::Point2;
+    use crate::nav::morp::{DeadEnd, LaneResult, LaneStop};
+    use std::collections::HashMap;
+
+    fn lanes(n: usize, r: f64) -> Vec<LaneResult> {
+        (0..n)
+            .map(|i| LaneResult {
+                offset_m: i as f64 * 0.1,
+                dead_end: DeadEnd {
+                    range_m: r,
+                    lateral_m: 0.0,
+                    row: Some(10),
+                    reason: LaneStop::Free,
+                    ground_samples: 3,
+                },
+            })
+            .collect()
+    }
+
+    /// A network whose output is a known function of its input: all hidden weights zero,
+    /// biases set so v = 5 (clamped to the robot's max) and omega = -3 (clamped).
+    fn constant_net(spec: LayoutSpec) -> IlNet {
+        let meta = ModelMeta::original_shape(spec, "test");
+        let mut t: HashMap<String, candle_core::Tensor> = IlNet::init_tensors(&meta, 1).unwrap();
+        for (name, v) in t.iter_mut() {
+            let z = v.zeros_like().unwrap();
+            *v = if name == "lin5.bias" {
+                candle_core::Tensor::new(&[5.0f32, -3.0], &candle_core::Device::Cpu).unwrap()
+            } else {
+                z
+            };
+        }
+        IlNet::from_tensors(meta, &t).unwrap()
+    }
+
+    #[test]
+    fn refuses_models_that_do_not_fit_the_stack() {
+        let robot = RobotConfig::default();
+        let e = MorpIl::new(constant_net(LayoutSpec::original(4)), robot.clone(), 7).unwrap_err();
+        assert!(matches!(e, IlError::Layout { .. }));
+        let e = MorpIl::new(constant_net(LayoutSpec::native(4, 7)), robot, 9).unwrap_err();
+        assert!(e.to_string().contains("9"), "{e}");
+    }
+
+    #[test]
+    fn outputs_are_clamped_to_the_robot_and_history_warm_starts() {
+        let robot = RobotConfig::default();
+        let mut il = MorpIl::new(constant_net(LayoutSpec::native(4, 7)), robot.clone(), 7).unwrap();
+        let l = lanes(7, 2.0);
+        let last = VelocityCommand::new(0.2, 0.0);
+        let input = PolicyInput {
+            lanes: &l,
+            goal_in_robot: Point2::new(3.0, 0.0),
+            velocity_now: last,
+            last_command: last,
+            dt_s: 10.0,
+        };
+        let c = il.decide(&input);
+        assert_eq!(c, VelocityCommand::new(robot.max_linear_mps, -robot.max_angular_radps));
+        // Warm start: the first input holds four copies of the first step.
+        let x = il.last_input().to_vec();
+        assert_eq!(x.len(), 48);
+        assert!(x[..28].iter().all(|&d| d == 2.0));
+        assert_eq!(&x[28..36], &[0.2, 0.0, 0.2, 0.0, 0.2, 0.0, 0.2, 0.0]);
+        // Lanes of the wrong count stop the robot and say why.
+        let short = lanes(6, 2.0);
+        let c = il.decide(&PolicyInput {
+            lanes: &short,
+            dt_s: 10.0,
+            ..input
+        });
+        assert_eq!(c, VelocityCommand::STOP);
+        assert!(il.last_error().unwrap().contains("lanes"));
+    }
+}
