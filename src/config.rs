@@ -221,6 +221,8 @@ pub struct Config {
     pub morp: crate::nav::morp::MorpParams,
     /// The MORP-RB rule-based policy.
     pub rb: crate::nav::policy::rb::RbParams,
+    /// The MORP-IL learned policy (which model to load).
+    pub il: crate::nav::policy::il::IlParams,
     /// The global planner (modified A* on a distance field).
     pub planner: crate::nav::planner::PlannerParams,
     /// The path follower.
@@ -246,6 +248,7 @@ impl Config {
         self.sim.validate()?;
         self.morp.validate()?;
         self.rb.validate()?;
+        self.il.validate()?;
         self.planner.validate()?;
         self.follower.validate()?;
         self.autonomy.validate()?;

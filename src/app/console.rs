@@ -117,7 +117,7 @@ async fn console_main(
         start: args.record.record,
         world: cfg.sim.world.clone(),
     };
-    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning, recording));
+    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning, recording, args.policy));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
         config: cfg.console.clone(),
         color: crate::app::ui::theme::ColorMode::from_env(args.color),
@@ -262,6 +262,7 @@ async fn control_task(
     map: Arc<OccupancyGrid>,
     planning: PlanningMap,
     recording: Recording,
+    start_policy: crate::app::run::PolicyChoice,
 ) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg)?;
     // The world's true map stands for a saved map until localization runs in the loop.
@@ -277,6 +278,10 @@ async fn control_task(
     let mut path_poses = PathPoses::default();
     if recording.start {
         start_recording(&cfg, &recording, &w, &mut rec, w.shared.clock_s());
+    }
+    // MORP-IL is loaded once; the operator switches to it live (`i`).
+    if let Some(note) = crate::app::run::install_il(&mut autonomy, &cfg, start_policy)? {
+        log_line(&w, &mut rec, w.shared.clock_s(), LogLevel::Warn, note);
     }
     loop {
         // A recorder that died (disk full, I/O error) stops the recording, not the robot.

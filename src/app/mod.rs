@@ -22,6 +22,7 @@ pub mod cmd_replay;
 pub mod cmd_slam;
 pub mod console;
 pub mod episode;
+pub mod il_original;
 pub mod localize_sim;
 pub mod maps;
 pub mod rates;

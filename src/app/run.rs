@@ -18,7 +18,7 @@ use crate::app::episode::{run_episode, Controller, EpisodeParams, Outcome, Robot
 use crate::app::recorder::session::{session_meta, Backpressure, RecordSink, RecordingReport};
 use crate::app::recorder::tap::StackTap;
 use crate::app::recorder::RecorderParams;
-use crate::app::telemetry::{LogLevel, SlamMode, Telemetry};
+use crate::app::telemetry::{Command, LocalPolicyKind, LogLevel, SlamMode, Telemetry};
 use crate::app::worlds::load_scenario_with_people;
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
@@ -56,6 +56,10 @@ pub struct RunArgs {
     /// Seed of the simulation (overrides `sim.seed`).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The local policy at start: rb (MORP-RB) or il (MORP-IL, the `il.model` file); the
+    /// console switches live with `i`.
+    #[arg(long, value_enum, default_value_t = PolicyChoice::Rb)]
+    pub policy: PolicyChoice,
     /// Backend: `sim` (default) or `robot` (needs the hardware features).
     #[arg(long, default_value = "sim")]
     pub backend: String,
@@ -64,6 +68,33 @@ pub struct RunArgs {
     pub color: crate::app::ui::theme::ColorChoice,
     #[command(flatten)]
     pub record: RecordArgs,
+}
+
+/// The local policy a run starts with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PolicyChoice {
+    #[default]
+    Rb,
+    Il,
+}
+
+/// Installs MORP-IL from `il.model` in `stack` and, when `choice` asks for it, switches to it.
+/// Asking for IL without a usable model is an error; otherwise a missing model is only reported
+/// (MORP-RB drives, and switching to IL is refused with the reason).
+pub fn install_il(stack: &mut Autonomy, cfg: &Config, choice: PolicyChoice) -> anyhow::Result<Option<String>> {
+    match crate::app::train::load_il_policy(cfg) {
+        Ok(il) => {
+            stack.set_il_policy(Box::new(il));
+            if choice == PolicyChoice::Il {
+                if let Some(refused) = stack.handle(&Command::SetLocalPolicy(LocalPolicyKind::Il), 0.0) {
+                    anyhow::bail!("{refused}");
+                }
+            }
+            Ok(None)
+        }
+        Err(e) if choice == PolicyChoice::Il => Err(e.context("--policy il")),
+        Err(e) => Ok(Some(format!("MORP-IL unavailable ({e:#}); MORP-RB drives"))),
+    }
 }
 
 /// How depth frames are recorded.
@@ -316,6 +347,11 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
     let map_for_record = map.clone();
     let mut sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
     let mut controller = Autonomy::new(&cfg).context("building the control stack")?;
+    if let Some(note) = install_il(&mut controller, &cfg, args.policy)? {
+        if !args.json {
+            eprintln!("{note}");
+        }
+    }
     controller.set_planning_map(Some(PlanningMap::new(map, &cfg.planner)));
     let params = EpisodeParams {
         max_time_s: args.duration_s,

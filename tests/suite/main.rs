@@ -4,6 +4,7 @@
 
 mod config_fixtures;
 mod dynamixel_pty;
+mod il_cli;
 mod mcap_python;
 mod morp_cli;
 mod orca_reference;

@@ -9,7 +9,7 @@
 pub mod suites;
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
@@ -17,16 +17,23 @@ use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
+use crate::app::telemetry::{Command, LocalPolicyKind};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
+use crate::nav::policy::il::{IlNet, MorpIl};
 
 use suites::{build_suite, Episode};
 
 #[derive(Debug, Clone, Args)]
 pub struct NavBenchArgs {
-    /// The local policy: rb (MORP-RB).
+    /// The local policy: rb (MORP-RB), il (MORP-IL, native model) or il-original (the original
+    /// network, on the original Gazebo camera and MORP's compatibility mode).
     #[arg(long, default_value = "rb")]
     pub policy: String,
+    /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`:
+    /// models/morp-il-native.safetensors.
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
     /// paper-dynamic, paper-static, original or floor-hazards.
     #[arg(long, default_value = "paper-dynamic")]
     pub suite: String,
@@ -83,17 +90,67 @@ pub struct NavBenchReport {
     pub rows: Vec<EpisodeRow>,
 }
 
+/// The model a MORP-IL policy drives with, loaded once per suite.
+#[derive(Debug, Clone)]
+pub enum PolicyModel {
+    None,
+    Il(IlNet),
+}
+
+/// Where the shipped native model lives.
+pub const DEFAULT_IL_MODEL: &str = "models/morp-il-native.safetensors";
+
+/// Loads the model `policy` needs (`.pth` files are imported on the fly).
+pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<PolicyModel> {
+    let path = match (policy, model) {
+        ("rb", _) => return Ok(PolicyModel::None),
+        ("il", m) => m
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(DEFAULT_IL_MODEL)),
+        ("il-original", Some(m)) => m.to_path_buf(),
+        ("il-original", None) => PathBuf::from("../shared/data/dpoom/models/history4.pth"),
+        (other, _) => anyhow::bail!("unknown policy `{other}` (known: rb, il, il-original)"),
+    };
+    let net = if path.extension().is_some_and(|e| e == "pth") {
+        crate::app::cmd_policy::import_pth(&path)?
+    } else {
+        crate::app::train::load_model(&path)?
+    };
+    Ok(PolicyModel::Il(net))
+}
+
 /// Runs one episode with the named policy.
-pub fn run_one(cfg: &Config, policy: &str, ep: &Episode, params: &EpisodeParams) -> anyhow::Result<EpisodeResult> {
+pub fn run_one(
+    cfg: &Config,
+    policy: &str,
+    model: &PolicyModel,
+    ep: &Episode,
+    params: &EpisodeParams,
+) -> anyhow::Result<EpisodeResult> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
-    let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
-    match policy {
-        "rb" => {
+    match (policy, model) {
+        ("rb", _) => {
+            let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
             let mut stack = Autonomy::new(&cfg)?;
             Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
         }
-        other => anyhow::bail!("unknown policy `{other}` (known: rb)"),
+        ("il", PolicyModel::Il(net)) => {
+            let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
+            let mut stack = Autonomy::new(&cfg)?;
+            stack.set_il_policy(Box::new(MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes)?));
+            if let Some(refused) = stack.handle(&Command::SetLocalPolicy(LocalPolicyKind::Il), 0.0) {
+                anyhow::bail!("{refused}");
+            }
+            Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
+        }
+        ("il-original", PolicyModel::Il(net)) => {
+            let cfg = crate::app::il_original::with_gazebo_camera(&cfg);
+            let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
+            let mut ctl = crate::app::il_original::OriginalIl::new(net.clone(), cfg.robot.clone())?;
+            Ok(run_episode(&mut sim, &mut ctl, Some(ep.goal), params))
+        }
+        (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: rb, il, il-original)"),
     }
 }
 
@@ -111,9 +168,10 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         full_frames: args.full_frames,
         ..EpisodeParams::default()
     };
+    let model = load_policy_model(&args.policy, args.model.as_deref())?;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
-        let r = run_one(cfg, &args.policy, &ep, &params).with_context(|| format!("episode {}", ep.name))?;
+        let r = run_one(cfg, &args.policy, &model, &ep, &params).with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
     Ok((aggregate(args, &results), results))

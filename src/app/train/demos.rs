@@ -204,7 +204,95 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
     })
 }
 
-/// Reads demonstration files; a folder stands for the `.csv` files in it (sorted).
+/// Teleop demonstrations from a dpoom session log (MCAP): every decision where the operator
+/// drove (`commander` = teleop in `/dpoom/state`) becomes a row: the goal in `base_link` and the
+/// command of that decision (the label) from the state message, the command in effect before it
+/// from the previous state message, the dead-end ranges from `/dpoom/lanes` at the same stamp.
+/// That is plain teleop in the console and also interactive DAgger: while MORP-IL drives, the
+/// operator's corrections are the only rows recorded as labels. Decisions without a goal are
+/// skipped (the state relative to the goal is undefined).
+pub fn parse_mcap_demo(path: &Path, spec: &LayoutSpec) -> anyhow::Result<Demo> {
+    use crate::app::recorder::schema::Topic;
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lanes: std::collections::HashMap<u64, Vec<f64>> = std::collections::HashMap::new();
+    let mut states: Vec<(u64, serde_json::Value)> = Vec::new();
+    let end = crate::app::recorder::read::scan(
+        std::io::BufReader::new(file),
+        |m| -> anyhow::Result<()> {
+            let topic = m.channel.topic.as_str();
+            if topic != Topic::State.name() && topic != Topic::Lanes.name() {
+                return Ok(());
+            }
+            let v: serde_json::Value = serde_json::from_slice(m.data).with_context(|| {
+                format!(
+                    "{}: a {topic} message at {} ns is not JSON",
+                    path.display(),
+                    m.log_time_ns
+                )
+            })?;
+            if topic == Topic::Lanes.name() {
+                let r = v["lanes"]
+                    .as_array()
+                    .map(|a| a.iter().map(|l| l["range_m"].as_f64().unwrap_or(0.0)).collect())
+                    .unwrap_or_default();
+                lanes.insert(m.log_time_ns, r);
+            } else {
+                states.push((m.log_time_ns, v));
+            }
+            Ok(())
+        },
+        |_| Ok(()),
+    )?;
+    if let Some(why) = &end.stop_reason {
+        eprintln!("{}: read up to where {why}", path.display());
+    }
+    let cmd_of = |v: &serde_json::Value| {
+        VelocityCommand::new(
+            v["command"]["linear_mps"].as_f64().unwrap_or(0.0),
+            v["command"]["angular_radps"].as_f64().unwrap_or(0.0),
+        )
+    };
+    let mut rows = Vec::new();
+    let mut prev = VelocityCommand::STOP;
+    for (ns, v) in &states {
+        let cmd = cmd_of(v);
+        let in_effect = prev;
+        prev = cmd;
+        if v["commander"] != "teleop" {
+            continue;
+        }
+        let (Some(gx), Some(gy)) = (v["goal_in_base"]["x_m"].as_f64(), v["goal_in_base"]["y_m"].as_f64()) else {
+            continue;
+        };
+        let Some(r) = lanes.get(ns) else { continue };
+        if r.len() != spec.lanes {
+            bail!(
+                "{}: lanes at {ns} ns hold {} lanes, the model reads {}",
+                path.display(),
+                r.len(),
+                spec.lanes
+            );
+        }
+        rows.push(DemoRow {
+            step: spec.native_step_ranges(r.iter().copied(), Point2::new(gx, gy), in_effect),
+            label: [cmd.linear_mps as f32, cmd.angular_radps as f32],
+        });
+    }
+    if rows.is_empty() {
+        bail!(
+            "{} holds no teleop decisions with a goal (drive to a goal by keyboard while recording)",
+            path.display()
+        );
+    }
+    Ok(Demo {
+        path: path.to_path_buf(),
+        layout: InputLayout::Native,
+        rows,
+        label_next_row: false,
+    })
+}
+
+/// Reads demonstration files; a folder stands for the `.csv` and `.mcap` files in it (sorted).
 pub fn load_demos(paths: &[PathBuf], spec_for_native: Option<&LayoutSpec>) -> anyhow::Result<Vec<Demo>> {
     let mut files = Vec::new();
     for p in paths {
@@ -212,11 +300,11 @@ pub fn load_demos(paths: &[PathBuf], spec_for_native: Option<&LayoutSpec>) -> an
             let mut inner: Vec<PathBuf> = std::fs::read_dir(p)
                 .with_context(|| format!("reading the folder {}", p.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|x| x == "csv"))
+                .filter(|f| f.extension().is_some_and(|x| x == "csv" || x == "mcap"))
                 .collect();
             inner.sort();
             if inner.is_empty() {
-                bail!("{} holds no .csv demonstrations", p.display());
+                bail!("{} holds no .csv or .mcap demonstrations", p.display());
             }
             files.extend(inner);
         } else {
@@ -226,6 +314,10 @@ pub fn load_demos(paths: &[PathBuf], spec_for_native: Option<&LayoutSpec>) -> an
     files
         .iter()
         .map(|f| {
+            if f.extension().is_some_and(|x| x == "mcap") {
+                let default = LayoutSpec::native(4, 7);
+                return parse_mcap_demo(f, spec_for_native.unwrap_or(&default));
+            }
             let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
             parse_demo(&text, f, spec_for_native)
         })
@@ -352,6 +444,37 @@ mod tests {
         assert_eq!(&s[0].x[..3], &[1.0, 2.0, 0.0]);
         assert!(d.windows(&LayoutSpec::original(4)).is_err());
         assert!(parse_demo(w.text(), Path::new("n.csv"), Some(&LayoutSpec::native(4, 7))).is_err());
+    }
+
+    #[test]
+    fn teleop_decisions_of_a_session_log_become_native_rows() {
+        use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
+        let dir = tempfile::tempdir().unwrap();
+        let params = RecorderParams {
+            fsync: false,
+            ..RecorderParams::default()
+        };
+        let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).unwrap();
+        // 2 s at 20 Hz from t = 0.05 s: teleop while t < 1 s (19 decisions), MORP-RB after; 5 lanes.
+        synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
+        let path = rec.path().to_path_buf();
+        rec.finish().unwrap();
+        let spec = LayoutSpec::native(4, 5);
+        let d = parse_mcap_demo(&path, &spec).unwrap();
+        assert_eq!(d.rows.len(), 19);
+        // The synthetic session commands (0.2, 0.3) throughout; the first row's command in
+        // effect is the stop before the first decision.
+        assert_eq!(d.rows[0].label, [0.2, 0.3]);
+        assert_eq!(d.rows[0].step.command, [0.0, 0.0]);
+        assert_eq!(d.rows[1].step.command, [0.2, 0.3]);
+        let want = synth::lanes(0.05)[1].range_m as f32;
+        assert!((d.rows[0].step.dead_ends[1] - want).abs() < 1e-5);
+        assert_eq!(d.windows(&spec).unwrap().len(), 16);
+        // A model of another lane count is refused with the reason.
+        let e = parse_mcap_demo(&path, &LayoutSpec::native(4, 7))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("5 lanes"), "{e}");
     }
 
     #[test]

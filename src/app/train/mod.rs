@@ -243,6 +243,16 @@ pub fn load_model(path: &Path) -> anyhow::Result<IlNet> {
     Ok(IlNet::from_bytes(&bytes, &path.display().to_string())?)
 }
 
+/// The native MORP-IL policy for this configuration (`il.model`), ready to install in the
+/// control stack; the error says why it cannot be (missing file, wrong layout or lane count).
+pub fn load_il_policy(cfg: &Config) -> anyhow::Result<crate::nav::policy::il::MorpIl> {
+    let net = load_model(&cfg.il.model)?;
+    Ok(
+        crate::nav::policy::il::MorpIl::new(net, cfg.robot.clone(), cfg.morp.lanes)
+            .with_context(|| format!("model {}", cfg.il.model.display()))?,
+    )
+}
+
 /// Expert or DAgger rollouts turned into demonstrations (and saved when asked).
 fn rollouts_as_demos(
     cfg: &Config,

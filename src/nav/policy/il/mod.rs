@@ -21,6 +21,36 @@ use crate::config::RobotConfig;
 use crate::hw::VelocityCommand;
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
+/// The `[il]` config section.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IlParams {
+    /// The native MORP-IL model the console and `run` load (relative paths from the working
+    /// directory). Missing or unfit, MORP-IL is unavailable and MORP-RB drives.
+    pub model: std::path::PathBuf,
+}
+
+impl Default for IlParams {
+    fn default() -> Self {
+        Self {
+            model: std::path::PathBuf::from("models/morp-il-native.safetensors"),
+        }
+    }
+}
+
+impl IlParams {
+    pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
+        if self.model.as_os_str().is_empty() {
+            return Err(crate::config::ConfigError::Invalid {
+                key: "il.model".into(),
+                value: "\"\"".into(),
+                rule: "must name a model file".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Why a model cannot drive this robot.
 #[derive(Debug, thiserror::Error)]
 pub enum IlError {
