@@ -26,8 +26,9 @@ use suites::{build_suite, Episode};
 
 #[derive(Debug, Clone, Args)]
 pub struct NavBenchArgs {
-    /// The local policy: rb (MORP-RB), il (MORP-IL, native model) or il-original (the original
-    /// network, on the original Gazebo camera and MORP's compatibility mode).
+    /// The local policy: rb (MORP-RB), il (MORP-IL, native model), il-original (the original
+    /// network, on the original Gazebo camera and MORP's compatibility mode) or expert (the
+    /// privileged expert that teaches MORP-IL: it sees the simulator's truth, an upper bound).
     #[arg(long, default_value = "rb")]
     pub policy: String,
     /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`:
@@ -103,13 +104,13 @@ pub const DEFAULT_IL_MODEL: &str = "models/morp-il-native.safetensors";
 /// Loads the model `policy` needs (`.pth` files are imported on the fly).
 pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<PolicyModel> {
     let path = match (policy, model) {
-        ("rb", _) => return Ok(PolicyModel::None),
+        ("rb" | "expert", _) => return Ok(PolicyModel::None),
         ("il", m) => m
             .map(Path::to_path_buf)
             .unwrap_or_else(|| PathBuf::from(DEFAULT_IL_MODEL)),
         ("il-original", Some(m)) => m.to_path_buf(),
         ("il-original", None) => PathBuf::from("../shared/data/dpoom/models/history4.pth"),
-        (other, _) => anyhow::bail!("unknown policy `{other}` (known: rb, il, il-original)"),
+        (other, _) => anyhow::bail!("unknown policy `{other}` (known: rb, il, il-original, expert)"),
     };
     let net = if path.extension().is_some_and(|e| e == "pth") {
         crate::app::cmd_policy::import_pth(&path)?
@@ -144,6 +145,7 @@ pub fn run_one(
             }
             Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
         }
+        ("expert", _) => Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params)?.result),
         ("il-original", PolicyModel::Il(net)) => {
             let cfg = crate::app::il_original::with_gazebo_camera(&cfg);
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;

@@ -4,7 +4,7 @@
 //! which the policy it teaches never sees (the policy only gets MORP's dead-ends). It plans a safe
 //! motion the way a dynamic-window planner does, on truth:
 //! - a cost-to-go field to the goal over the static world (8-connected Dijkstra on a 0.1 m grid,
-//!   cells closer than the robot's half-width plus a margin to an obstacle blocked), so it does not
+//!   cells closer than the robot's half-diagonal plus a margin to an obstacle blocked), so it does not
 //!   get stuck in the concave traps a straight-line heuristic falls into;
 //! - candidate commands `(v, omega)` held for a short horizon, people moved at their true
 //!   velocity, scored by the cost-to-go at the end, the clearance along the way (people weigh
@@ -88,7 +88,8 @@ impl CostField {
             width_m: 0.0,
             offset_x_m: 0.0,
         };
-        let inflate = robot.footprint_width_m.max(robot.footprint_length_m) / 2.0 + 0.05;
+        // The half-diagonal: the field only routes through gaps the robot can also turn in.
+        let inflate = robot.footprint_width_m.hypot(robot.footprint_length_m) / 2.0 + 0.08;
         let blocked: Vec<bool> = (0..w * h)
             .map(|i| {
                 let c = limits.center_of(limits.cell_at_index(i));
@@ -240,7 +241,10 @@ impl PrivilegedExpert {
                 // Facing the goal's descent direction at the end breaks ties between arcs.
                 let ahead = integrate(pose, 0.2, 0.0, 1.0).position();
                 let facing = (self.field.at(ahead, self.goal) - ctg) * 0.5;
-                let score = ctg + facing + penalty - 0.2 * v;
+                // Standing still costs: without it, a stop can look best in front of an obstacle
+                // the field routes around, and the expert would wait there forever.
+                let idle = if v == 0.0 { 0.25 } else { 0.0 };
+                let score = ctg + facing + penalty - 0.2 * v + idle;
                 if best.is_none_or(|(s, _)| score < s) {
                     best = Some((score, VelocityCommand::new(v, w)));
                 }

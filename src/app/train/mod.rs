@@ -97,12 +97,17 @@ pub fn training_episodes(suites: &str, first_seed: u64, count: usize, data: &Pat
     if names.is_empty() {
         bail!("--suites is empty");
     }
-    let mut out = Vec::new();
+    let mut out: Vec<Episode> = Vec::new();
     let mut seed = first_seed;
     while out.len() < count {
         for name in &names {
             for ep in build_suite(name, seed, None, data)? {
-                if out.len() < count {
+                // The suites repeat each scenario (runs differ only in the seed of the sensor
+                // noise): one run per scenario gives more varied demonstrations.
+                let repeat = out
+                    .iter()
+                    .any(|o| o.scenario.start == ep.scenario.start && o.goal == ep.goal);
+                if out.len() < count && !repeat {
                     out.push(ep);
                 }
             }
