@@ -34,6 +34,20 @@ pub enum PolicyCmd {
     Eval(EvalArgs),
     /// Print a model's metadata (layout, sizes, source).
     Info(InfoArgs),
+    /// Time one MORP-IL decision (plain forward and through candle) beside one MORP-RB decision.
+    Bench(PolicyBenchArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct PolicyBenchArgs {
+    /// A native model (default: `il.model` of the config).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Timed batches of 200 decisions each.
+    #[arg(long, default_value_t = 200)]
+    pub batches: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -174,12 +188,98 @@ pub fn run(args: &PolicyArgs, _cfg: &Config) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        PolicyCmd::Bench(a) => bench(a, _cfg),
         PolicyCmd::Info(a) => {
             let net = load_model(&a.model)?;
             println!("{}", serde_json::to_string_pretty(net.meta())?);
             Ok(())
         }
     }
+}
+
+/// Median seconds per call of `f`, over `batches` batches of 200 calls.
+fn median_per_call(batches: usize, mut f: impl FnMut()) -> f64 {
+    const PER: usize = 200;
+    for _ in 0..PER {
+        f();
+    }
+    let mut t: Vec<f64> = (0..batches.max(1))
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            for _ in 0..PER {
+                f();
+            }
+            t0.elapsed().as_secs_f64() / PER as f64
+        })
+        .collect();
+    t.sort_by(|a, b| a.total_cmp(b));
+    t[t.len() / 2]
+}
+
+fn bench(a: &PolicyBenchArgs, cfg: &Config) -> anyhow::Result<()> {
+    use crate::hw::VelocityCommand;
+    use crate::nav::geom::Point2;
+    use crate::nav::morp::{DeadEnd, LaneResult, LaneStop};
+    use crate::nav::policy::il::MorpIl;
+    use crate::nav::policy::rb::MorpRb;
+    use crate::nav::policy::{LocalPolicy, PolicyInput};
+    use std::hint::black_box;
+    let path = a.model.clone().unwrap_or_else(|| cfg.il.model.clone());
+    let net = load_model(&path)?;
+    let lanes_n = net.meta().input.lanes;
+    let lanes: Vec<LaneResult> = (0..lanes_n)
+        .map(|i| LaneResult {
+            offset_m: i as f64 * 0.1,
+            dead_end: DeadEnd {
+                range_m: 1.0 + 0.2 * i as f64,
+                lateral_m: 0.0,
+                row: Some(300),
+                reason: LaneStop::ObstacleRising,
+                ground_samples: 20,
+            },
+        })
+        .collect();
+    let input = PolicyInput {
+        lanes: &lanes,
+        goal_in_robot: Point2::new(4.0, 1.0),
+        velocity_now: VelocityCommand::new(0.2, 0.0),
+        last_command: VelocityCommand::new(0.2, 0.0),
+        dt_s: 1.0 / 30.0,
+    };
+    let mut il =
+        MorpIl::new(net.clone(), cfg.robot.clone(), lanes_n).with_context(|| format!("model {}", path.display()))?;
+    let il_s = median_per_call(a.batches, || {
+        black_box(il.decide(black_box(&input)));
+    });
+    let x = vec![0.3f32; net.meta().input.input_len()];
+    let candle_s = median_per_call(a.batches / 4 + 1, || {
+        black_box(net.predict_candle(black_box(&x)).ok());
+    });
+    let mut rb = MorpRb::new(cfg.rb.clone(), cfg.robot.clone())?;
+    let rb_s = median_per_call(a.batches, || {
+        black_box(rb.decide(black_box(&input)));
+    });
+    let out = serde_json::json!({
+        "model": path.display().to_string(),
+        "layers": net.meta().layer_dims(),
+        "il_decision_us": il_s * 1e6,
+        "il_forward_candle_us": candle_s * 1e6,
+        "rb_decision_us": rb_s * 1e6,
+        "il_over_rb": il_s / rb_s,
+        "candle_over_plain": candle_s / il_s,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "MORP-IL decision {:.2} us (forward through candle {:.1} us, {:.0}x), MORP-RB decision {:.3} us; medians of batches of 200",
+            il_s * 1e6,
+            candle_s * 1e6,
+            candle_s / il_s,
+            rb_s * 1e6
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]

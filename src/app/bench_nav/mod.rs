@@ -95,7 +95,7 @@ pub struct NavBenchReport {
 #[derive(Debug, Clone)]
 pub enum PolicyModel {
     None,
-    Il(IlNet),
+    Il(Box<IlNet>),
 }
 
 /// Where the shipped native model lives.
@@ -117,7 +117,7 @@ pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<P
     } else {
         crate::app::train::load_model(&path)?
     };
-    Ok(PolicyModel::Il(net))
+    Ok(PolicyModel::Il(Box::new(net)))
 }
 
 /// Runs one episode with the named policy.
@@ -139,7 +139,7 @@ pub fn run_one(
         ("il", PolicyModel::Il(net)) => {
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
             let mut stack = Autonomy::new(&cfg)?;
-            stack.set_il_policy(Box::new(MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes)?));
+            stack.set_il_policy(Box::new(MorpIl::new((**net).clone(), cfg.robot.clone(), cfg.morp.lanes)?));
             if let Some(refused) = stack.handle(&Command::SetLocalPolicy(LocalPolicyKind::Il), 0.0) {
                 anyhow::bail!("{refused}");
             }
@@ -149,7 +149,7 @@ pub fn run_one(
         ("il-original", PolicyModel::Il(net)) => {
             let cfg = crate::app::il_original::with_gazebo_camera(&cfg);
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
-            let mut ctl = crate::app::il_original::OriginalIl::new(net.clone(), cfg.robot.clone())?;
+            let mut ctl = crate::app::il_original::OriginalIl::new((**net).clone(), cfg.robot.clone())?;
             Ok(run_episode(&mut sim, &mut ctl, Some(ep.goal), params))
         }
         (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: rb, il, il-original)"),

@@ -48,7 +48,9 @@ impl Default for ExpertParams {
             step_s: 0.2,
             hard_horizon_s: 1.6,
             people_margin_m: 0.45,
-            static_margin_m: 0.2,
+            // Wide on purpose: the student imitates with some error and loses sight of a box
+            // beside it, so a teacher that shaves corners teaches it to clip them.
+            static_margin_m: 0.35,
             grid_resolution_m: 0.1,
             linear_steps: 6,
             angular_steps: 15,
@@ -146,9 +148,15 @@ impl CostField {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+/// A total order on path costs for the heap.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Ord64(f64);
 impl Eq for Ord64 {}
+impl PartialOrd for Ord64 {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
 impl Ord for Ord64 {
     fn cmp(&self, o: &Self) -> std::cmp::Ordering {
         self.0.total_cmp(&o.0)
@@ -225,7 +233,7 @@ impl PrivilegedExpert {
                     }
                     let c_people = clearance_to_people_m(&moved, pose, &self.footprint);
                     let c_static = clearance_m(&self.world, &[], pose, &self.footprint);
-                    if (c_people.min(c_static) <= 0.02) && t <= p.hard_horizon_s + 1e-9 {
+                    if (c_people <= 0.02 || c_static <= 0.06) && t <= p.hard_horizon_s + 1e-9 {
                         refused = true;
                         break;
                     }

@@ -118,6 +118,9 @@ fn rmse(vars: &[(Var, Var)], x: &Tensor, y: &Tensor) -> candle_core::Result<[f64
     Ok([(e[0] as f64).sqrt(), (e[1] as f64).sqrt()])
 }
 
+/// The best epoch so far: score, epoch, per-output RMSE, and a copy of its weights.
+type Best = (f64, usize, [f64; 2], Vec<(Tensor, Tensor)>);
+
 /// Fits a network. `start` continues from a model (its normalisation is kept, as DAgger
 /// retrains from the previous policy); otherwise a fresh network of `meta`'s shape is
 /// initialised from the seed and normalised on `train`. `progress` sees every epoch.
@@ -170,7 +173,7 @@ pub fn fit(
     let (xv, yv) = to_tensors(&meta, val)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(p.seed);
     let mut order: Vec<u32> = (0..train.len() as u32).collect();
-    let mut best: Option<(f64, usize, [f64; 2], Vec<(Tensor, Tensor)>)> = None;
+    let mut best: Option<Best> = None;
     let mut curve = Vec::new();
     let batch = p.batch.max(1);
     for epoch in 1..=p.max_epochs {

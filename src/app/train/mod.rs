@@ -252,10 +252,8 @@ pub fn load_model(path: &Path) -> anyhow::Result<IlNet> {
 /// control stack; the error says why it cannot be (missing file, wrong layout or lane count).
 pub fn load_il_policy(cfg: &Config) -> anyhow::Result<crate::nav::policy::il::MorpIl> {
     let net = load_model(&cfg.il.model)?;
-    Ok(
-        crate::nav::policy::il::MorpIl::new(net, cfg.robot.clone(), cfg.morp.lanes)
-            .with_context(|| format!("model {}", cfg.il.model.display()))?,
-    )
+    crate::nav::policy::il::MorpIl::new(net, cfg.robot.clone(), cfg.morp.lanes)
+        .with_context(|| format!("model {}", cfg.il.model.display()))
 }
 
 /// Expert or DAgger rollouts turned into demonstrations (and saved when asked).

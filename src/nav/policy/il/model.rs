@@ -279,10 +279,7 @@ impl IlNet {
         for (k, l) in self.plain.iter().enumerate() {
             scratch.b.clear();
             for (row, b) in l.weight.chunks_exact(l.inputs).zip(&l.bias) {
-                let mut acc = *b;
-                for (w, x) in row.iter().zip(&scratch.a) {
-                    acc += w * x;
-                }
+                let acc = *b + dot(row, &scratch.a);
                 scratch.b.push(if k < last { acc.max(0.0) } else { acc });
             }
             std::mem::swap(&mut scratch.a, &mut scratch.b);
@@ -368,6 +365,25 @@ impl IlNet {
         }
         Self::from_tensors(meta, &tensors)
     }
+}
+
+/// Dot product with eight independent partial sums, so the compiler can keep them in one SIMD
+/// register: a single running sum is a chain of dependent additions (latency-bound, several
+/// times slower for a 144-wide row).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Reusable buffers for [`IlNet::predict`].
