@@ -282,6 +282,12 @@ fn rollouts_as_demos(
     let spec = LayoutSpec::native(4, cfg.morp.lanes);
     let mut out = Vec::new();
     for (ep, r) in episodes.iter().zip(&rs) {
+        // An expert run that failed is not a demonstration of the task; DAgger rollouts are kept
+        // whatever their outcome (the expert labels every state they visit).
+        if student.is_none() && r.result.outcome != Outcome::Success {
+            eprintln!("{tag}: {} left out ({:?})", ep.name, r.result.outcome);
+            continue;
+        }
         let name = format!("{tag}-{}.csv", ep.name.replace(['/', ' '], "_"));
         let path = match save {
             Some(dir) => {
