@@ -52,8 +52,8 @@ if [ ! -x "$RS/venv/bin/python" ]; then
   python3 -m venv "$RS/venv"
 fi
 PY="$RS/venv/bin/python"
-if ! "$PY" -m pip show --disable-pip-version-check pyrealsense2 2>/dev/null | grep -qx "Version: $WHEEL_VERSION" \
-  || [ ! -x "$RS/venv/bin/patchelf" ]; then
+installed="$("$PY" -m pip show --disable-pip-version-check pyrealsense2 2>/dev/null || true)"
+if ! grep -qx "Version: $WHEEL_VERSION" <<<"$installed" || [ ! -x "$RS/venv/bin/patchelf" ]; then
   log "installing pyrealsense2 $WHEEL_VERSION and patchelf from PyPI"
   "$PY" -m pip install --quiet --disable-pip-version-check "pyrealsense2==$WHEEL_VERSION" patchelf
 fi
