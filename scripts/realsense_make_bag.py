@@ -13,11 +13,14 @@ Contents (the tests in tests/suite/realsense_bag.rs check them; keep the two in 
   (0, -9.81, 0) m/s^2 in the camera's IMU axes (x right, y down, z forward): a camera standing
   level and turning left at 0.5 rad/s. Same time base.
 
+Writing takes as long as the recording (1 s): frames are injected at their real pace.
+
 Usage: realsense_make_bag.py OUT.bag   (needs pyrealsense2 2.56; scripts/realsense-sdk.sh --bag OUT
 does the set-up and then runs this).
 """
 
 import sys
+import time
 
 import pyrealsense2 as rs
 
@@ -90,7 +93,13 @@ def main() -> int:
         events.append((n * 1000.0 / ACCEL_HZ, "accel", n))
     events.sort(key=lambda e: (e[0], e[1]))
 
+    # The recorder stamps each message with the host time it was written, and playback paces
+    # itself by those stamps: inject in real time, or a 1 s recording plays back in 0.1 s.
+    start = time.monotonic()
     for t_ms, kind, n in events:
+        delay = start + t_ms / 1000.0 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
         if kind == "depth":
             f = rs.software_video_frame()
             f.pixels = depth_pixels(n)

@@ -59,6 +59,12 @@ pub struct RunArgs {
     /// Backend: `sim` (default) or `robot` (needs the hardware features).
     #[arg(long, default_value = "sim")]
     pub backend: String,
+    /// Robot backend: serial device of the wheel motors (overrides `dynamixel.port`).
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+    /// Robot backend: play this RealSense `.bag` recording instead of the live camera.
+    #[arg(long, value_name = "FILE")]
+    pub camera_bag: Option<std::path::PathBuf>,
     /// Colours in the console (NO_COLOR is honoured in `auto`).
     #[arg(long, value_enum, default_value_t = crate::app::ui::theme::ColorChoice::Auto)]
     pub color: crate::app::ui::theme::ColorChoice,
@@ -298,8 +304,11 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         cfg.sim.seed = s;
     }
     cfg.validate()?;
+    if args.backend == "robot" {
+        return crate::app::backend_robot::run_robot(args, &cfg);
+    }
     if args.backend != "sim" {
-        anyhow::bail!("backend `{}` is not available in this build (known: sim)", args.backend);
+        anyhow::bail!("backend `{}` is unknown (known: sim, robot)", args.backend);
     }
     if !args.headless {
         return crate::app::console::run_console_on_sim(args, cfg);

@@ -5,6 +5,7 @@
 //! clock ([`Clock`]): simulated time for the simulator, monotonic time for hardware.
 
 pub mod dynamixel;
+pub mod realsense;
 pub mod sim;
 
 use serde::{Deserialize, Serialize};

@@ -8,6 +8,7 @@ mod mcap_python;
 mod morp_cli;
 mod orca_reference;
 mod plan_cli;
+mod realsense_bag;
 mod replay_cli;
 mod run_cli;
 mod sim_follow;

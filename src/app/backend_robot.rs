@@ -1,0 +1,767 @@
+//! The hardware backend: the real robot in real time, the counterpart of
+//! [`run_sim_backend`](crate::app::backend::run_sim_backend).
+//!
+//! [`run_robot_backend`] owns a drive base (the Dynamixel wheels) and a depth camera with IMU
+//! (the RealSense, or a recording of one) and publishes through the same channels as the
+//! simulator backend ([`BackendOutputs`]), so the control side does not know which it talks to.
+//! The camera runs on a thread of its own (opening or reopening a USB camera can block for
+//! seconds, which must never delay the wheels); the wheel loop runs at `drive_period_s` on the
+//! caller's thread. Safety lives in the wheel loop, closest to the motors: the wheels stop when
+//! the e-stop is engaged, when the newest command is older than `command_timeout_s` (200 ms),
+//! and while the camera is lost; a drive fault ends the loop after a stop, and dropping the
+//! drive turns its torque off.
+//!
+//! [`run_robot`] is `dpoom run --backend robot`: it opens the wheels and the camera, runs the
+//! backend and a headless control loop (wheel+gyro odometry, [`Autonomy`] on every frame) for
+//! `--duration-s`, and prints a summary. Without the `realsense` feature it says how to build
+//! with it.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+
+use crate::app::autonomy::Autonomy;
+use crate::app::backend::{BackendOutputs, SensorMsg, Shared, StampedCommand, COMMAND_TIMEOUT_S};
+use crate::app::run::RunArgs;
+use crate::app::telemetry::{Blocker, Command};
+use crate::config::Config;
+use crate::hw::{Battery, Clock, DepthCamera, DriveBase, HwError, Imu, VelocityCommand};
+use crate::nav::geom::Pose2;
+use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
+
+/// A monotonic clock that can be shared: every copy reads the same epoch, so the wheels, the
+/// camera and the control loop stamp on one time base.
+#[derive(Debug, Clone, Copy)]
+pub struct WallClock {
+    start: Instant,
+}
+
+impl WallClock {
+    pub fn new() -> Self {
+        Self { start: Instant::now() }
+    }
+}
+
+impl Default for WallClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for WallClock {
+    fn now_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+}
+
+/// Loop timing, seconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotBackendParams {
+    /// Stop when the newest command is older than this.
+    pub command_timeout_s: f64,
+    /// Wheel loop period (a Sync Write and a Sync Read per cycle: ~15 ms at 57600 bps).
+    pub drive_period_s: f64,
+    /// Battery voltage read interval.
+    pub battery_period_s: f64,
+    /// Camera thread nap when no frame was ready.
+    pub camera_idle_s: f64,
+}
+
+impl Default for RobotBackendParams {
+    fn default() -> Self {
+        Self {
+            command_timeout_s: COMMAND_TIMEOUT_S,
+            drive_period_s: 0.02,
+            battery_period_s: 1.0,
+            camera_idle_s: 0.002,
+        }
+    }
+}
+
+/// What the backend reports besides the data: the camera's and the wheels' health.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RobotStatus {
+    /// Frames are arriving (false from a camera error until the next frame).
+    pub camera_ok: bool,
+    /// The newest camera error, kept after recovery for the log.
+    pub camera_error: Option<String>,
+    /// Times the camera was lost.
+    pub camera_dropouts: u64,
+    /// Times it came back.
+    pub camera_recoveries: u64,
+    /// A drive fault, which ended the backend.
+    pub drive_error: Option<String>,
+    /// Wheel-loop cycles that stopped the robot because of a fault, the e-stop or a stale command.
+    pub stopped_cycles: u64,
+    /// Wheel-loop cycles in all.
+    pub cycles: u64,
+}
+
+#[derive(Default)]
+struct CameraHealth {
+    ok: AtomicBool,
+    dropouts: AtomicU64,
+    recoveries: AtomicU64,
+    error: Mutex<Option<String>>,
+    /// The camera thread ended (panic or shutdown).
+    ended: AtomicBool,
+}
+
+impl CameraHealth {
+    fn set_error(&self, e: &HwError) {
+        if self.ok.swap(false, Ordering::SeqCst) {
+            self.dropouts.fetch_add(1, Ordering::Relaxed);
+        }
+        *self.error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.to_string());
+    }
+
+    fn set_ok(&self, first: bool) {
+        if !self.ok.swap(true, Ordering::SeqCst) && !first {
+            self.recoveries.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn error(&self) -> Option<String> {
+        self.error.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+/// The camera thread: frames to the watch channel, IMU samples to the sensor channel, health to
+/// `health`, until `stop` is set.
+fn camera_loop<C: DepthCamera + Imu>(
+    mut camera: C,
+    frames: watch::Sender<Option<Arc<crate::hw::DepthFrame>>>,
+    sensors: mpsc::Sender<SensorMsg>,
+    shared: Arc<Shared>,
+    health: Arc<CameraHealth>,
+    stop: Arc<AtomicBool>,
+    idle: Duration,
+) {
+    let mut imu = Vec::new();
+    let mut seen_frame = false;
+    while !stop.load(Ordering::Relaxed) {
+        let got = match camera.poll_frame() {
+            Ok(Some(frame)) => {
+                health.set_ok(!seen_frame);
+                seen_frame = true;
+                shared.frames.fetch_add(1, Ordering::Relaxed);
+                frames.send_replace(Some(Arc::new(frame)));
+                true
+            }
+            Ok(None) => false,
+            Err(e) => {
+                health.set_error(&e);
+                false
+            }
+        };
+        imu.clear();
+        match camera.poll_imu(&mut imu) {
+            Ok(()) => {
+                for s in imu.drain(..) {
+                    if sensors.try_send(SensorMsg::Imu(s)).is_err() {
+                        shared.sensor_drops.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+            Err(e) => health.set_error(&e),
+        }
+        if !got {
+            std::thread::sleep(idle);
+        }
+    }
+}
+
+/// Runs the robot until `shared.shutdown` is set or the drive faults. Blocking: run it on its own
+/// thread. The camera is moved to a thread of its own; the drive stays on this one.
+///
+/// The robot moves only while all of these hold: no e-stop, a command newer than
+/// `command_timeout_s`, the camera delivering frames. Returns the final status; a drive fault is
+/// an error (after a stop attempt).
+pub fn run_robot_backend<D, C>(
+    mut drive: D,
+    camera: C,
+    clock: WallClock,
+    commands: watch::Receiver<StampedCommand>,
+    out: BackendOutputs,
+    shared: Arc<Shared>,
+    status: watch::Sender<RobotStatus>,
+    params: RobotBackendParams,
+) -> anyhow::Result<RobotStatus>
+where
+    D: DriveBase + Battery,
+    C: DepthCamera + Imu + Send + 'static,
+{
+    let health = Arc::new(CameraHealth::default());
+    let stop_camera = Arc::new(AtomicBool::new(false));
+    let camera_thread = {
+        let (frames, sensors, shared, health, stop) = (
+            out.frames.clone(),
+            out.sensors.clone(),
+            shared.clone(),
+            health.clone(),
+            stop_camera.clone(),
+        );
+        let idle = Duration::from_secs_f64(params.camera_idle_s);
+        std::thread::Builder::new().name("dpoom-camera".into()).spawn(move || {
+            camera_loop(camera, frames, sensors, shared, health.clone(), stop, idle);
+            health.ended.store(true, Ordering::SeqCst);
+        })?
+    };
+
+    let mut st = RobotStatus::default();
+    let period = Duration::from_secs_f64(params.drive_period_s);
+    let mut next_battery_s = f64::NEG_INFINITY;
+    let mut next_cycle = Instant::now();
+    let result: anyhow::Result<()> = loop {
+        if shared.shutdown.load(Ordering::Relaxed) {
+            break Ok(());
+        }
+        let now = clock.now_s();
+        shared.clock_s_bits.store(now.to_bits(), Ordering::Relaxed);
+        let cmd = *commands.borrow();
+        let stale = now - cmd.stamp_s > params.command_timeout_s;
+        let camera_ok = health.ok.load(Ordering::SeqCst) && !health.ended.load(Ordering::SeqCst);
+        let estop = shared.estop.load(Ordering::Relaxed);
+        st.cycles += 1;
+        let sent = if estop || stale || !camera_ok {
+            st.stopped_cycles += 1;
+            drive.stop()
+        } else {
+            drive.command(cmd.cmd)
+        };
+        let polled = sent.and_then(|()| drive.poll_wheels()).and_then(|w| {
+            if let Some(w) = w {
+                if out.sensors.try_send(SensorMsg::Wheels(w)).is_err() {
+                    shared.sensor_drops.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            if now >= next_battery_s {
+                next_battery_s = now + params.battery_period_s;
+                if let Some(b) = drive.poll_battery()? {
+                    shared.battery_v_bits.store(b.voltage_v.to_bits(), Ordering::Relaxed);
+                }
+            }
+            Ok(())
+        });
+        st.camera_ok = camera_ok;
+        st.camera_error = health.error();
+        st.camera_dropouts = health.dropouts.load(Ordering::Relaxed);
+        st.camera_recoveries = health.recoveries.load(Ordering::Relaxed);
+        if let Err(e) = polled {
+            st.drive_error = Some(e.to_string());
+            status.send_replace(st.clone());
+            break Err(anyhow::anyhow!("wheels: {e}"));
+        }
+        status.send_replace(st.clone());
+        next_cycle += period;
+        let now_i = Instant::now();
+        if next_cycle > now_i {
+            std::thread::sleep(next_cycle - now_i);
+        } else {
+            // Late (a slow bus transaction): start the next cycle now rather than bursting.
+            next_cycle = now_i;
+        }
+    };
+    // Stop first, whatever happened; the drive's drop then turns the torque off.
+    let _ = drive.stop();
+    stop_camera.store(true, Ordering::SeqCst);
+    if camera_thread.join().is_err() {
+        st.camera_error = Some("the camera thread panicked".into());
+    }
+    drop(drive);
+    status.send_replace(st.clone());
+    result.map(|()| st)
+}
+
+/// What a headless robot run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotRunSummary {
+    pub backend: String,
+    /// The camera (`live`) or the recording played back.
+    pub camera: String,
+    pub wall_s: f64,
+    pub frames: u64,
+    pub decisions: u64,
+    /// Path length from wheel+gyro odometry, meters.
+    pub distance_m: f64,
+    /// Odometry pose at the end (`odom` frame, start at the origin).
+    pub final_pose: Pose2,
+    pub goal: Option<[f64; 2]>,
+    pub goal_reached: bool,
+    pub battery_v: Option<f64>,
+    pub camera_dropouts: u64,
+    pub camera_recoveries: u64,
+    pub camera_error: Option<String>,
+    /// Wheel-loop cycles in which the robot was held stopped (e-stop, stale command, camera lost).
+    pub stopped_cycles: u64,
+    pub cycles: u64,
+    pub sensor_drops: u64,
+    /// Why the run ended early, if it did (a drive fault, Ctrl-C).
+    pub ended_by: Option<String>,
+}
+
+/// Runs the robot headless for `duration_s` (less if the goal is reached, the drive faults or
+/// `shared.shutdown` is set): the backend on its own thread, and on this one wheel+gyro odometry
+/// and [`Autonomy`] on every new depth frame, whose command goes to the backend.
+///
+/// The navigation pose is odometry alone (SLAM in this loop is not wired yet), so goals are
+/// relative to where the robot starts.
+pub fn drive_headless<D, C>(
+    drive: D,
+    camera: C,
+    camera_label: &str,
+    clock: WallClock,
+    cfg: &Config,
+    goal: Option<Pose2>,
+    duration_s: f64,
+    shared: Arc<Shared>,
+    params: RobotBackendParams,
+) -> anyhow::Result<RobotRunSummary>
+where
+    D: DriveBase + Battery + Send + 'static,
+    C: DepthCamera + Imu + Send + 'static,
+{
+    let mut autonomy = Autonomy::new(cfg).context("building the control stack")?;
+    let mut odom = WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone());
+    if let Some(g) = goal {
+        autonomy.handle(&Command::SetGoal(g), clock.now_s());
+    }
+    let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
+        stamp_s: f64::NEG_INFINITY,
+        cmd: VelocityCommand::STOP,
+    });
+    let (frame_tx, mut frame_rx) = watch::channel(None);
+    let (sensor_tx, mut sensor_rx) = mpsc::channel(4096);
+    let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
+    let (status_tx, status_rx) = watch::channel(RobotStatus::default());
+    let out = BackendOutputs {
+        frames: frame_tx,
+        sensors: sensor_tx,
+        truth: truth_tx,
+    };
+    let backend_shared = shared.clone();
+    let backend = std::thread::Builder::new()
+        .name("dpoom-robot".into())
+        .spawn(move || run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params))?;
+
+    let start_s = clock.now_s();
+    let mut last_cmd = VelocityCommand::STOP;
+    let (mut decisions, mut distance_m, mut goal_reached) = (0u64, 0.0, false);
+    let mut last_pose = odom.pose();
+    let mut ended_by = None;
+    while clock.now_s() - start_s < duration_s {
+        if backend.is_finished() {
+            break;
+        }
+        if shared.shutdown.load(Ordering::Relaxed) {
+            ended_by = Some("shutdown requested".to_string());
+            break;
+        }
+        while let Ok(m) = sensor_rx.try_recv() {
+            match m {
+                SensorMsg::Imu(s) => odom.push_imu(&s),
+                SensorMsg::Wheels(w) => {
+                    // A rejected sample (out of order, impossible jump) is skipped: odometry
+                    // goes on from the next one.
+                    if let Ok(p) = odom.push_wheels(&w) {
+                        distance_m += p.distance_to(&last_pose);
+                        last_pose = p;
+                    }
+                }
+            }
+        }
+        if frame_rx.has_changed().unwrap_or(false) {
+            let frame = frame_rx.borrow_and_update().clone();
+            if let Some(frame) = frame {
+                let d = autonomy.decide_frame(&frame, odom.pose(), last_cmd, frame.stamp_s);
+                decisions += 1;
+                last_cmd = d.cmd;
+                let _ = cmd_tx.send(StampedCommand {
+                    stamp_s: clock.now_s(),
+                    cmd: d.cmd,
+                });
+                if goal.is_some() && d.blocker == Blocker::GoalReached {
+                    goal_reached = true;
+                    break;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let _ = cmd_tx.send(StampedCommand {
+        stamp_s: clock.now_s(),
+        cmd: VelocityCommand::STOP,
+    });
+    shared.shutdown.store(true, Ordering::SeqCst);
+    let joined = backend
+        .join()
+        .map_err(|_| anyhow::anyhow!("the robot backend panicked (the drive's drop stopped the wheels)"))?;
+    let st = status_rx.borrow().clone();
+    if let Err(e) = &joined {
+        ended_by = Some(format!("{e:#}"));
+    }
+    Ok(RobotRunSummary {
+        backend: "robot".into(),
+        camera: camera_label.to_string(),
+        wall_s: clock.now_s() - start_s,
+        frames: shared.frames.load(Ordering::Relaxed),
+        decisions,
+        distance_m,
+        final_pose: odom.pose(),
+        goal: goal.map(|g| [g.x_m, g.y_m]),
+        goal_reached,
+        battery_v: shared.battery_v(),
+        camera_dropouts: st.camera_dropouts,
+        camera_recoveries: st.camera_recoveries,
+        camera_error: st.camera_error,
+        stopped_cycles: st.stopped_cycles,
+        cycles: st.cycles,
+        sensor_drops: shared.sensor_drops.load(Ordering::Relaxed),
+        ended_by,
+    })
+}
+
+/// `dpoom run --backend robot`: the wheels on `--port` (or `dynamixel.port`), the RealSense
+/// camera (or `--camera-bag FILE`), headless for `--duration-s`.
+pub fn run_robot(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
+    if !args.headless {
+        anyhow::bail!("the console does not run on the robot backend yet; use `dpoom run --backend robot --headless`");
+    }
+    if !(args.duration_s.is_finite() && args.duration_s > 0.0) {
+        anyhow::bail!("--duration-s {} must be a positive number of seconds", args.duration_s);
+    }
+    run_robot_with_camera(args, cfg)
+}
+
+#[cfg(not(feature = "realsense"))]
+fn run_robot_with_camera(_args: &RunArgs, _cfg: &Config) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "--backend robot needs the RealSense camera: {}",
+        crate::hw::realsense::NOT_BUILT
+    )
+}
+
+#[cfg(feature = "realsense")]
+fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
+    use crate::hw::dynamixel::DynamixelDrive;
+    use crate::hw::realsense::{open_camera, CameraSource, RealSenseConfig};
+
+    // Until the root config carries a `realsense` section, its defaults.
+    let rs = RealSenseConfig::default();
+    let mut dxl = cfg.dynamixel.clone();
+    if let Some(p) = &args.port {
+        dxl.port = p.clone();
+    }
+    let (source, label) = match &args.camera_bag {
+        Some(p) => (
+            CameraSource::Bag {
+                path: p.clone(),
+                repeat: false,
+            },
+            p.display().to_string(),
+        ),
+        None => (CameraSource::Device, "live".to_string()),
+    };
+    let clock = WallClock::new();
+    let camera = open_camera(&cfg.camera, &rs, &source, Box::new(clock)).context("opening the camera")?;
+    let drive = DynamixelDrive::open_serial(&dxl, &cfg.robot, Box::new(clock))
+        .with_context(|| format!("bringing up the wheels on {}", dxl.port))?;
+    let shared = Arc::new(Shared::default());
+    watch_ctrl_c(shared.clone());
+    let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0));
+    let summary = drive_headless(
+        drive,
+        camera,
+        &label,
+        clock,
+        cfg,
+        goal,
+        args.duration_s,
+        shared,
+        RobotBackendParams::default(),
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!(
+            "robot ({} camera): {:.1} s, {} frames, {} decisions, {:.2} m by odometry",
+            summary.camera, summary.wall_s, summary.frames, summary.decisions, summary.distance_m
+        );
+        println!(
+            "camera lost {} times, back {} times{}",
+            summary.camera_dropouts,
+            summary.camera_recoveries,
+            summary
+                .camera_error
+                .as_deref()
+                .map(|e| format!(" (last: {e})"))
+                .unwrap_or_default()
+        );
+        if let Some(v) = summary.battery_v {
+            println!("battery {v:.1} V");
+        }
+        if let Some(why) = &summary.ended_by {
+            println!("ended early: {why}");
+        }
+    }
+    match summary.ended_by {
+        Some(why) if why != "shutdown requested" => anyhow::bail!("robot run failed: {why}"),
+        _ => Ok(()),
+    }
+}
+
+/// Ctrl-C sets `shared.shutdown`, so the loop stops the wheels and turns the torque off before
+/// the process exits (a second Ctrl-C kills it as usual; the motors' bus watchdog then stops them).
+#[cfg(feature = "realsense")]
+fn watch_ctrl_c(shared: Arc<Shared>) {
+    let _ = std::thread::Builder::new().name("dpoom-ctrl-c".into()).spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else {
+            return;
+        };
+        if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+            shared.shutdown.store(true, Ordering::SeqCst);
+            // Restore the default action: a second Ctrl-C ends the process at once.
+            let _ = rt.block_on(tokio::signal::ctrl_c());
+            std::process::exit(130);
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RobotConfig;
+    use crate::hw::dynamixel::emulator::{EmulatedPort, PtyEmulator, Xm430Bus};
+    use crate::hw::dynamixel::{DynamixelConfig, DynamixelDrive};
+    use crate::hw::{DepthFrame, ImuSample};
+    use crate::nav::depth::{CameraMount, DepthImage, Intrinsics};
+
+    /// A camera that sends a frame and an IMU sample per poll while `healthy`, and an error
+    /// (what the RealSense camera reports when lost) otherwise.
+    struct FakeCamera {
+        healthy: Arc<AtomicBool>,
+        clock: WallClock,
+        last_frame_s: f64,
+    }
+
+    impl DepthCamera for FakeCamera {
+        fn intrinsics(&self) -> Intrinsics {
+            Intrinsics::from_fov(8, 6, 1.5, 1.0)
+        }
+        fn mount(&self) -> CameraMount {
+            crate::config::CameraConfig::default().mount()
+        }
+        fn poll_frame(&mut self) -> Result<Option<DepthFrame>, HwError> {
+            let now = self.clock.now_s();
+            if !self.healthy.load(Ordering::SeqCst) {
+                return Err(HwError::Timeout {
+                    device: "realsense".into(),
+                    silent_s: now - self.last_frame_s,
+                });
+            }
+            if now - self.last_frame_s < 1.0 / 30.0 {
+                return Ok(None);
+            }
+            self.last_frame_s = now;
+            Ok(Some(DepthFrame {
+                stamp_s: now,
+                image: DepthImage::from_vec(8, 6, vec![1.0; 48]).unwrap(),
+                intrinsics: self.intrinsics(),
+                mount: self.mount(),
+            }))
+        }
+    }
+
+    impl Imu for FakeCamera {
+        fn poll_imu(&mut self, out: &mut Vec<ImuSample>) -> Result<(), HwError> {
+            out.push(ImuSample {
+                stamp_s: self.clock.now_s(),
+                gyro_radps: [0.0; 3],
+                accel_mps2: [0.0, 0.0, 9.81],
+            });
+            Ok(())
+        }
+    }
+
+    fn eventually(what: &str, mut cond: impl FnMut() -> bool) {
+        let deadline = Instant::now() + Duration::from_millis(800);
+        while !cond() {
+            assert!(Instant::now() < deadline, "timed out waiting for: {what}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn wheels_follow_fresh_commands_stop_while_the_camera_is_lost_and_resume_when_it_returns() {
+        let clock = WallClock::new();
+        // The motors on a pseudo-terminal: real serial file descriptors and timeouts.
+        let (emu, slave) = PtyEmulator::spawn(Xm430Bus::wheel_pair()).expect("pty pair");
+        let port: Box<dyn serialport::SerialPort> = Box::new(slave);
+        let dxl = DynamixelConfig {
+            response_timeout_ms: 20.0,
+            retries: 2,
+            ..Default::default()
+        };
+        let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+        let healthy = Arc::new(AtomicBool::new(true));
+        let camera = FakeCamera {
+            healthy: healthy.clone(),
+            clock,
+            last_frame_s: f64::NEG_INFINITY,
+        };
+        let shared = Arc::new(Shared::default());
+        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
+            stamp_s: f64::NEG_INFINITY,
+            cmd: VelocityCommand::STOP,
+        });
+        let (frame_tx, frame_rx) = watch::channel(None);
+        let (sensor_tx, mut sensor_rx) = mpsc::channel(4096);
+        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
+        let (status_tx, status_rx) = watch::channel(RobotStatus::default());
+        let out = BackendOutputs {
+            frames: frame_tx,
+            sensors: sensor_tx,
+            truth: truth_tx,
+        };
+        let params = RobotBackendParams {
+            drive_period_s: 0.01,
+            ..Default::default()
+        };
+        let backend_shared = shared.clone();
+        let backend = std::thread::spawn(move || {
+            run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params)
+        });
+
+        // A control loop stand-in: a fresh forward command every 10 ms while `commanding`.
+        let commanding = Arc::new(AtomicBool::new(true));
+        let commander = {
+            let (commanding, shared) = (commanding.clone(), shared.clone());
+            std::thread::spawn(move || {
+                while !shared.shutdown.load(Ordering::Relaxed) {
+                    if commanding.load(Ordering::SeqCst) {
+                        let _ = cmd_tx.send(StampedCommand {
+                            stamp_s: clock.now_s(),
+                            cmd: VelocityCommand::new(0.2, 0.0),
+                        });
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            })
+        };
+        let goal = |id: u8| emu.bus().motor(id).unwrap().goal_velocity();
+        let moving = || goal(1) != 0 && goal(2) != 0;
+
+        eventually("the wheels turn on fresh commands", moving);
+        assert!(goal(1) > 0 && goal(2) < 0, "forward on mirrored motors");
+        assert!(frame_rx.borrow().is_some(), "frames are published");
+        assert!(status_rx.borrow().camera_ok);
+
+        healthy.store(false, Ordering::SeqCst);
+        eventually("a lost camera stops the wheels", || goal(1) == 0 && goal(2) == 0);
+        eventually("and is reported", || !status_rx.borrow().camera_ok);
+        let s = status_rx.borrow().clone();
+        assert_eq!(s.camera_dropouts, 1);
+        assert!(
+            s.camera_error
+                .as_deref()
+                .unwrap_or("")
+                .contains("realsense sent nothing"),
+            "{s:?}"
+        );
+        // Commands keep coming, but the wheels stay stopped while the camera is lost.
+        std::thread::sleep(Duration::from_millis(60));
+        assert!(goal(1) == 0 && goal(2) == 0);
+
+        healthy.store(true, Ordering::SeqCst);
+        eventually("the wheels turn again once frames are back", moving);
+        assert_eq!(status_rx.borrow().camera_recoveries, 1);
+
+        // No new command: the 200 ms watchdog stops the wheels.
+        commanding.store(false, Ordering::SeqCst);
+        let t0 = Instant::now();
+        eventually("a stale command stops the wheels", || goal(1) == 0 && goal(2) == 0);
+        let waited = t0.elapsed().as_secs_f64();
+        assert!(waited > 0.1, "stopped after only {waited} s: the watchdog is 200 ms");
+
+        shared.shutdown.store(true, Ordering::SeqCst);
+        let st = backend.join().unwrap().unwrap();
+        commander.join().unwrap();
+        assert!(st.stopped_cycles > 0 && st.cycles > st.stopped_cycles);
+        eventually("torque off at the end", || {
+            let b = emu.bus();
+            !b.motor(1).unwrap().torque_on() && !b.motor(2).unwrap().torque_on()
+        });
+        let mut wheels = 0;
+        let mut imu = 0;
+        while let Ok(m) = sensor_rx.try_recv() {
+            match m {
+                SensorMsg::Wheels(_) => wheels += 1,
+                SensorMsg::Imu(_) => imu += 1,
+            }
+        }
+        assert!(wheels > 10 && imu > 10, "{wheels} wheel and {imu} IMU messages");
+        assert!(shared.battery_v().is_some_and(|v| (v - 12.0).abs() < 0.05));
+    }
+
+    #[test]
+    fn the_e_stop_holds_the_wheels_and_a_dead_bus_ends_the_backend_with_an_error() {
+        let clock = WallClock::new();
+        let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
+        let port = EmulatedPort::new(bus.clone(), Box::new(clock));
+        let unplug = port.unplug_switch();
+        let dxl = DynamixelConfig {
+            response_timeout_ms: 5.0,
+            retries: 1,
+            ..Default::default()
+        };
+        let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+        let camera = FakeCamera {
+            healthy: Arc::new(AtomicBool::new(true)),
+            clock,
+            last_frame_s: f64::NEG_INFINITY,
+        };
+        let shared = Arc::new(Shared::default());
+        shared.estop.store(true, Ordering::SeqCst);
+        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
+            stamp_s: f64::NEG_INFINITY,
+            cmd: VelocityCommand::STOP,
+        });
+        let (frame_tx, _frame_rx) = watch::channel(None);
+        let (sensor_tx, _sensor_rx) = mpsc::channel(4096);
+        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
+        let (status_tx, status_rx) = watch::channel(RobotStatus::default());
+        let out = BackendOutputs {
+            frames: frame_tx,
+            sensors: sensor_tx,
+            truth: truth_tx,
+        };
+        let params = RobotBackendParams {
+            drive_period_s: 0.005,
+            ..Default::default()
+        };
+        let backend_shared = shared.clone();
+        let backend = std::thread::spawn(move || {
+            run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params)
+        });
+        for _ in 0..10 {
+            cmd_tx
+                .send(StampedCommand {
+                    stamp_s: clock.now_s(),
+                    cmd: VelocityCommand::new(0.2, 0.0),
+                })
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(bus.lock().unwrap().motor(1).unwrap().goal_velocity(), 0, "e-stop holds");
+        assert!(status_rx.borrow().stopped_cycles > 0);
+        unplug.store(true, Ordering::SeqCst);
+        let r = backend.join().unwrap();
+        let e = r.expect_err("a lost bus is a fault");
+        assert!(e.to_string().starts_with("wheels:"), "{e}");
+        assert!(status_rx.borrow().drive_error.is_some());
+    }
+}
