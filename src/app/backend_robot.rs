@@ -175,6 +175,13 @@ fn camera_loop<C: DepthCamera + Imu>(
     }
 }
 
+/// The backend's channels: commands in; data and status out.
+pub struct RobotIo {
+    pub commands: watch::Receiver<StampedCommand>,
+    pub out: BackendOutputs,
+    pub status: watch::Sender<RobotStatus>,
+}
+
 /// Runs the robot until `shared.shutdown` is set or the drive faults. Blocking: run it on its own
 /// thread. The camera is moved to a thread of its own; the drive stays on this one.
 ///
@@ -185,16 +192,15 @@ pub fn run_robot_backend<D, C>(
     mut drive: D,
     camera: C,
     clock: WallClock,
-    commands: watch::Receiver<StampedCommand>,
-    out: BackendOutputs,
+    io: RobotIo,
     shared: Arc<Shared>,
-    status: watch::Sender<RobotStatus>,
     params: RobotBackendParams,
 ) -> anyhow::Result<RobotStatus>
 where
     D: DriveBase + Battery,
     C: DepthCamera + Imu + Send + 'static,
 {
+    let RobotIo { commands, out, status } = io;
     let health = Arc::new(CameraHealth::default());
     let stop_camera = Arc::new(AtomicBool::new(false));
     let camera_thread = {
@@ -304,6 +310,18 @@ pub struct RobotRunSummary {
     pub ended_by: Option<String>,
 }
 
+/// What a headless robot run does.
+#[derive(Debug, Clone)]
+pub struct HeadlessRun {
+    /// How the camera is named in the summary (`live`, or the recording's path).
+    pub camera_label: String,
+    /// Goal in the odometry frame (where the robot started), if any.
+    pub goal: Option<Pose2>,
+    /// Longest run, seconds of wall time.
+    pub duration_s: f64,
+    pub params: RobotBackendParams,
+}
+
 /// Runs the robot headless for `duration_s` (less if the goal is reached, the drive faults or
 /// `shared.shutdown` is set): the backend on its own thread, and on this one wheel+gyro odometry
 /// and [`Autonomy`] on every new depth frame, whose command goes to the backend.
@@ -313,18 +331,16 @@ pub struct RobotRunSummary {
 pub fn drive_headless<D, C>(
     drive: D,
     camera: C,
-    camera_label: &str,
     clock: WallClock,
     cfg: &Config,
-    goal: Option<Pose2>,
-    duration_s: f64,
+    run: &HeadlessRun,
     shared: Arc<Shared>,
-    params: RobotBackendParams,
 ) -> anyhow::Result<RobotRunSummary>
 where
     D: DriveBase + Battery + Send + 'static,
     C: DepthCamera + Imu + Send + 'static,
 {
+    let (goal, duration_s, params) = (run.goal, run.duration_s, run.params);
     let mut autonomy = Autonomy::new(cfg).context("building the control stack")?;
     let mut odom = WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone());
     if let Some(g) = goal {
@@ -344,9 +360,14 @@ where
         truth: truth_tx,
     };
     let backend_shared = shared.clone();
-    let backend = std::thread::Builder::new()
-        .name("dpoom-robot".into())
-        .spawn(move || run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params))?;
+    let backend = std::thread::Builder::new().name("dpoom-robot".into()).spawn(move || {
+        let io = RobotIo {
+            commands: cmd_rx,
+            out,
+            status: status_tx,
+        };
+        run_robot_backend(drive, camera, clock, io, backend_shared, params)
+    })?;
 
     let start_s = clock.now_s();
     let mut last_cmd = VelocityCommand::STOP;
@@ -406,7 +427,7 @@ where
     }
     Ok(RobotRunSummary {
         backend: "robot".into(),
-        camera: camera_label.to_string(),
+        camera: run.camera_label.clone(),
         wall_s: clock.now_s() - start_s,
         frames: shared.frames.load(Ordering::Relaxed),
         decisions,
@@ -473,17 +494,13 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
     let shared = Arc::new(Shared::default());
     watch_ctrl_c(shared.clone());
     let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0));
-    let summary = drive_headless(
-        drive,
-        camera,
-        &label,
-        clock,
-        cfg,
+    let run = HeadlessRun {
+        camera_label: label,
         goal,
-        args.duration_s,
-        shared,
-        RobotBackendParams::default(),
-    )?;
+        duration_s: args.duration_s,
+        params: RobotBackendParams::default(),
+    };
+    let summary = drive_headless(drive, camera, clock, cfg, &run, shared)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -633,7 +650,18 @@ mod tests {
         };
         let backend_shared = shared.clone();
         let backend = std::thread::spawn(move || {
-            run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params)
+            run_robot_backend(
+                drive,
+                camera,
+                clock,
+                RobotIo {
+                    commands: cmd_rx,
+                    out,
+                    status: status_tx,
+                },
+                backend_shared,
+                params,
+            )
         });
 
         // A control loop stand-in: a fresh forward command every 10 ms while `commanding`.
@@ -745,7 +773,18 @@ mod tests {
         };
         let backend_shared = shared.clone();
         let backend = std::thread::spawn(move || {
-            run_robot_backend(drive, camera, clock, cmd_rx, out, backend_shared, status_tx, params)
+            run_robot_backend(
+                drive,
+                camera,
+                clock,
+                RobotIo {
+                    commands: cmd_rx,
+                    out,
+                    status: status_tx,
+                },
+                backend_shared,
+                params,
+            )
         });
         for _ in 0..10 {
             cmd_tx
@@ -763,5 +802,84 @@ mod tests {
         let e = r.expect_err("a lost bus is a fault");
         assert!(e.to_string().starts_with("wheels:"), "{e}");
         assert!(status_rx.borrow().drive_error.is_some());
+    }
+
+    #[test]
+    fn a_headless_run_decides_on_frames_and_ends_with_the_wheels_stopped_and_torque_off() {
+        let clock = WallClock::new();
+        let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
+        let port = EmulatedPort::new(bus.clone(), Box::new(clock));
+        let dxl = DynamixelConfig {
+            response_timeout_ms: 5.0,
+            retries: 1,
+            ..Default::default()
+        };
+        let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+        let camera = FakeCamera {
+            healthy: Arc::new(AtomicBool::new(true)),
+            clock,
+            last_frame_s: f64::NEG_INFINITY,
+        };
+        let params = RobotBackendParams {
+            drive_period_s: 0.005,
+            ..Default::default()
+        };
+        let run = HeadlessRun {
+            camera_label: "fake".into(),
+            goal: None,
+            duration_s: 0.4,
+            params,
+        };
+        let s = drive_headless(
+            drive,
+            camera,
+            clock,
+            &Config::default(),
+            &run,
+            Arc::new(Shared::default()),
+        )
+        .unwrap();
+        // 30 Hz for 0.4 s: about 12 frames, each decided at most once.
+        assert!(s.frames >= 6 && s.decisions >= 6 && s.decisions <= s.frames, "{s:?}");
+        assert!(s.ended_by.is_none() && !s.goal_reached, "{s:?}");
+        assert!(s.battery_v.is_some_and(|v| (v - 12.0).abs() < 0.05), "{s:?}");
+        assert!(s.wall_s >= 0.4 && s.cycles > 10, "{s:?}");
+        let b = bus.lock().unwrap();
+        for id in [1, 2] {
+            assert_eq!(b.motor(id).unwrap().goal_velocity(), 0);
+            assert!(!b.motor(id).unwrap().torque_on());
+        }
+    }
+
+    #[cfg(not(feature = "realsense"))]
+    #[test]
+    fn without_the_feature_the_robot_backend_says_how_to_build_it() {
+        let args = RunArgs {
+            headless: true,
+            duration_s: 1.0,
+            backend: "robot".into(),
+            ..Default::default()
+        };
+        let e = crate::app::run::run(&args, Config::default()).unwrap_err().to_string();
+        assert!(
+            e.contains("--features realsense") && e.contains("realsense-sdk.sh"),
+            "{e}"
+        );
+        let console = RunArgs {
+            headless: false,
+            ..args
+        };
+        let e = crate::app::run::run(&console, Config::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--headless"), "{e}");
+        let unknown = RunArgs {
+            backend: "gazebo".into(),
+            ..Default::default()
+        };
+        let e = crate::app::run::run(&unknown, Config::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`gazebo` is unknown (known: sim, robot)"), "{e}");
     }
 }

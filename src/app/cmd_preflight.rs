@@ -2,9 +2,10 @@
 //!
 //! Checks, in order: the configuration, the serial port, each wheel motor (ping, model number,
 //! firmware, operating mode, torque, hardware error status, input voltage), the battery voltage,
-//! free disk space for logs, and the depth camera. Prints a pass/fail table (or, with `--json`,
-//! one JSON object with a `checks` array of `{name, ok, detail}` and `battery_v`), and [`run`]
-//! returns an error, hence a non-zero exit, when any check failed.
+//! free disk space for logs, and the depth camera (with the `realsense` feature: opens it, streams
+//! for 2 s, and checks the streams, intrinsics, depth scale and frame rate). Prints a pass/fail
+//! table (or, with `--json`, one JSON object with a `checks` array of `{name, ok, detail}` and
+//! `battery_v`), and [`run`] returns an error, hence a non-zero exit, when any check failed.
 //!
 //! Preflight only reads from the motors: it never enables torque or moves a wheel.
 //! [`preflight`] does the work and returns a [`PreflightReport`]; it is what the tests call.
@@ -165,7 +166,7 @@ pub fn preflight(args: &PreflightArgs, cfg: &Config, dxl: &DynamixelConfig) -> P
     }
 
     check_disk(&mut report, &args.log_dir, args.min_free_mib);
-    check_camera(&mut report, args.skip_camera);
+    check_camera(&mut report, args.skip_camera, cfg);
     report
 }
 
@@ -307,21 +308,67 @@ fn free_bytes(path: &Path) -> Result<u64, nix::Error> {
     Ok(s.blocks_available() as u64 * s.fragment_size() as u64)
 }
 
-fn check_camera(report: &mut PreflightReport, skip: bool) {
+fn check_camera(report: &mut PreflightReport, skip: bool, cfg: &Config) {
     if skip {
         report.push("camera", true, "skipped (--skip-camera)");
-    } else if cfg!(feature = "realsense") {
+        return;
+    }
+    #[cfg(feature = "realsense")]
+    {
+        use crate::hw::realsense::{probe, CameraSource, RealSenseConfig};
+        // Until the root config carries a `realsense` section, its defaults.
+        let probed = probe(
+            &cfg.camera,
+            &RealSenseConfig::default(),
+            &CameraSource::Device,
+            std::time::Duration::from_secs(2),
+        );
+        camera_check_from_probe(report, probed, cfg.camera.rate_hz);
+    }
+    #[cfg(not(feature = "realsense"))]
+    {
+        let _ = cfg;
         report.push(
             "camera",
             false,
-            "the realsense feature is on, but this build has no camera check yet",
+            "built without realsense (feature off): no camera check; use --skip-camera on a bench",
         );
-    } else {
-        report.push(
-            "camera",
-            false,
-            "not built (feature realsense off); use --skip-camera on a bench",
-        );
+    }
+}
+
+/// The camera lines from a [`probe`](crate::hw::realsense::probe): the device and its streams,
+/// the intrinsics and depth scale, and the measured rates, which must reach 80% of `want_hz`.
+#[cfg(feature = "realsense")]
+pub fn camera_check_from_probe(
+    report: &mut PreflightReport,
+    probed: Result<crate::hw::realsense::ProbeReport, crate::hw::HwError>,
+    want_hz: f64,
+) {
+    match probed {
+        Err(e) => report.push("camera", false, e.to_string()),
+        Ok(p) => {
+            let streams: Vec<String> = p.streams.iter().map(|s| s.to_string()).collect();
+            report.push("camera", true, format!("{}: {}", p.name, streams.join(", ")));
+            let i = p.intrinsics;
+            report.push(
+                "camera: intrinsics",
+                i.validate().is_ok() && p.depth_scale_m > 0.0,
+                format!(
+                    "{}x{} fx {:.1} fy {:.1} cx {:.1} cy {:.1}, depth scale {} m",
+                    i.width, i.height, i.fx, i.fy, i.cx, i.cy, p.depth_scale_m
+                ),
+            );
+            let hz = p.depth_hz();
+            report.push(
+                "camera: frame rate",
+                hz >= 0.8 * want_hz,
+                format!(
+                    "depth {hz:.1} Hz (want {want_hz:.0}), IMU {:.0} Hz, over {:.1} s",
+                    p.imu_hz(),
+                    p.duration_s
+                ),
+            );
+        }
     }
 }
 

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use dpoom::app::cmd_preflight::{camera_check_from_probe, PreflightReport};
 use dpoom::config::CameraConfig;
 use dpoom::hw::dynamixel::MonotonicClock;
 use dpoom::hw::realsense::{open_camera, probe, CameraSource, RealSenseConfig};
@@ -195,6 +196,31 @@ fn probe_measures_the_recorded_rate_and_a_missing_recording_is_an_error() {
     assert!(report.imu_hz() > 100.0, "IMU at {:.1} Hz", report.imu_hz());
     assert_eq!(report.intrinsics.width, WIDTH);
     assert!(report.name.contains("dpoom test recording"), "{}", report.name);
+
+    // Preflight's camera lines from it: all pass when 20 Hz is wanted (the bar is 80% of it; a
+    // loaded test machine may drop the odd frame of the 30 Hz recording), the rate fails at 60 Hz.
+    let mut pf = PreflightReport {
+        checks: Vec::new(),
+        battery_v: None,
+    };
+    camera_check_from_probe(&mut pf, Ok(report.clone()), 20.0);
+    assert!(pf.all_ok(), "{}", pf.table());
+    assert!(
+        pf.checks[0].detail.contains("depth 64x48@30"),
+        "{}",
+        pf.checks[0].detail
+    );
+    assert!(
+        pf.checks[1].detail.starts_with("64x48 fx 40.0 fy 41.0 cx 31.5 cy 23.5"),
+        "{}",
+        pf.checks[1].detail
+    );
+    let mut pf = PreflightReport {
+        checks: Vec::new(),
+        battery_v: None,
+    };
+    camera_check_from_probe(&mut pf, Ok(report), 60.0);
+    assert_eq!(pf.failed(), vec!["camera: frame rate"], "{}", pf.table());
 
     let err = open_camera(
         &CameraConfig::default(),

@@ -94,6 +94,7 @@ pub struct RealSenseCamera {
     name: String,
     depth_stamps: StampMapper,
     imu_stamps: StampMapper,
+    color_stamps: StampMapper,
     pairing: ImuPairing,
     imu: Vec<ImuSample>,
     color: Option<ColorImage>,
@@ -145,6 +146,7 @@ pub fn open_camera(
         name: started.name,
         depth_stamps: StampMapper::default(),
         imu_stamps: StampMapper::default(),
+        color_stamps: StampMapper::default(),
         pairing: ImuPairing::default(),
         imu: Vec::new(),
         color: None,
@@ -310,6 +312,7 @@ impl RealSenseCamera {
                 self.name = s.name;
                 self.depth_stamps.reset();
                 self.imu_stamps.reset();
+                self.color_stamps.reset();
                 self.pairing.reset();
                 self.stats.reopens += 1;
                 // Stamped after the (blocking) start, so the first-frame wait is not eaten by it.
@@ -414,7 +417,7 @@ impl RealSenseCamera {
     }
 
     fn take_color(&mut self, c: &ColorFrame, now_s: f64) {
-        if let Some(img) = color_image(c, self.depth_stamps.map(c.timestamp(), now_s)) {
+        if let Some(img) = color_image(c, self.color_stamps.map(c.timestamp(), now_s)) {
             self.color = Some(img);
             self.stats.color_frames += 1;
         }
@@ -525,8 +528,7 @@ impl DepthCamera for RealSenseCamera {
             },
             Err(e) => {
                 // The pipeline broke: close it now; the dropout machine reopens it once the
-                // frame timeout has passed.
-                self.stats.dropouts += 1;
+                // frame timeout has passed (and counts the dropout then).
                 self.close();
                 Err(e)
             }

@@ -7,9 +7,9 @@
 //!   [`StampMapper`] (device timestamps to the backend clock), [`ImuPairing`] (separate gyro and
 //!   accel streams to [`ImuSample`]s) and [`Dropout`] (the lost-camera state machine: report,
 //!   reopen with bounded backoff, recover).
-//! - [`device`] (feature `realsense`): `RealSenseCamera`, the [`DepthCamera`](crate::hw::DepthCamera)
-//!   + [`Imu`](crate::hw::Imu) implementation on librealsense through `realsense-rust`, and
-//!   `probe` for `dpoom preflight`.
+//! - `device` (feature `realsense`): `RealSenseCamera`, which implements
+//!   [`DepthCamera`](crate::hw::DepthCamera) and [`Imu`](crate::hw::Imu) on librealsense through
+//!   `realsense-rust` and `ffi`, and `probe` for `dpoom preflight`.
 //!
 //! Without the feature there is no camera; [`NOT_BUILT`] says how to build with it.
 //! The original DPoom code read the camera through pyrealsense2 at 1280x720 (the paper's setting);
