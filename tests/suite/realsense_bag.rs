@@ -232,3 +232,56 @@ fn probe_measures_the_recorded_rate_and_a_missing_recording_is_an_error() {
     .expect("a missing file does not open");
     assert!(err.to_string().contains("/nonexistent/dpoom.bag"), "{err}");
 }
+
+#[test]
+fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_ends() {
+    use dpoom::app::backend::Shared;
+    use dpoom::app::backend_robot::{drive_headless, HeadlessRun, RobotBackendParams, WallClock};
+    use dpoom::config::{Config, RobotConfig};
+    use dpoom::hw::dynamixel::emulator::{EmulatedPort, Xm430Bus};
+    use dpoom::hw::dynamixel::{DynamixelConfig, DynamixelDrive};
+    use std::sync::{Arc, Mutex};
+
+    let Some(path) = bag() else { return };
+    let clock = WallClock::new();
+    let rs = RealSenseConfig {
+        frame_timeout_ms: 200.0,
+        ..Default::default()
+    };
+    let camera = open_camera(
+        &CameraConfig::default(),
+        &rs,
+        &source(path.clone(), false),
+        Box::new(clock),
+    )
+    .unwrap();
+    let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
+    let port = EmulatedPort::new(bus.clone(), Box::new(clock));
+    let dxl = DynamixelConfig {
+        response_timeout_ms: 5.0,
+        retries: 1,
+        ..Default::default()
+    };
+    let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+    let run = HeadlessRun {
+        camera_label: path.display().to_string(),
+        goal: None,
+        // Past the end of the 1 s recording: the camera is lost, then reopened.
+        duration_s: 1.6,
+        params: RobotBackendParams::default(),
+    };
+    let s = drive_headless(
+        drive,
+        camera,
+        clock,
+        &Config::default(),
+        &run,
+        Arc::new(Shared::default()),
+    )
+    .unwrap();
+    assert!(s.frames >= 20 && s.decisions >= 10, "{s:?}");
+    assert!(s.camera_dropouts >= 1, "the end of the recording is a dropout: {s:?}");
+    assert!(s.stopped_cycles > 0 && s.ended_by.is_none(), "{s:?}");
+    let b = bus.lock().unwrap();
+    assert!(!b.motor(1).unwrap().torque_on() && b.motor(1).unwrap().goal_velocity() == 0);
+}
