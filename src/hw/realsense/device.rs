@@ -203,6 +203,17 @@ fn start(
         ),
         CameraSource::Bag { path, .. } => format!("playing back {}", path.display()),
     };
+    if let CameraSource::Device = source {
+        // A pipeline with no device to resolve waits about 15 s before failing (preflight took
+        // 30 s for its two probes without a camera): ask first,
+        // so preflight and the reopen loop learn "no camera" at once.
+        if ctx.device_count().map_err(|e| rs_err("librealsense", e))? == 0 {
+            return Err(HwError::Disconnected {
+                device: DEVICE.into(),
+                detail: "no RealSense camera is connected".into(),
+            });
+        }
+    }
     let (pipeline, profile) = CallbackPipeline::start(ctx, &request).map_err(|e| rs_err(&what, e))?;
     let mut streams = Vec::new();
     let mut intrinsics = None;

@@ -64,6 +64,25 @@ impl RawContext {
     }
 }
 
+impl RawContext {
+    /// How many RealSense devices are connected now.
+    pub fn device_count(&self) -> Result<usize, RsError> {
+        let mut err = ptr::null_mut();
+        // SAFETY: the context is alive; the list is deleted after its count is read.
+        unsafe {
+            let list = sys::rs2_query_devices(self.0.as_ptr(), &mut err);
+            check(err, "listing devices")?;
+            if list.is_null() {
+                return Ok(0);
+            }
+            let n = sys::rs2_get_device_count(list, &mut err);
+            sys::rs2_delete_device_list(list);
+            check(err, "counting devices")?;
+            Ok(n.max(0) as usize)
+        }
+    }
+}
+
 impl Drop for RawContext {
     fn drop(&mut self) {
         // SAFETY: created by rs2_create_context, deleted once.
