@@ -237,6 +237,8 @@ pub struct Config {
     pub console: crate::app::ui::state::ConsoleConfig,
     /// The Dynamixel wheel motors (hardware backend).
     pub dynamixel: crate::hw::dynamixel::DynamixelConfig,
+    /// The RealSense camera (hardware backend, feature `realsense`).
+    pub realsense: crate::hw::realsense::RealSenseConfig,
     /// Session recording to MCAP.
     pub recorder: crate::app::recorder::RecorderParams,
 }
@@ -256,6 +258,7 @@ impl Config {
         self.localize.validate()?;
         self.console.validate()?;
         self.dynamixel.validate()?;
+        self.realsense.validate()?;
         self.recorder.validate()?;
         Ok(())
     }

@@ -469,10 +469,9 @@ fn run_robot_with_camera(_args: &RunArgs, _cfg: &Config) -> anyhow::Result<()> {
 #[cfg(feature = "realsense")]
 fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
     use crate::hw::dynamixel::DynamixelDrive;
-    use crate::hw::realsense::{open_camera, CameraSource, RealSenseConfig};
+    use crate::hw::realsense::{open_camera, CameraSource};
 
-    // Until the root config carries a `realsense` section, its defaults.
-    let rs = RealSenseConfig::default();
+    let rs = cfg.realsense.clone();
     let mut dxl = cfg.dynamixel.clone();
     if let Some(p) = &args.port {
         dxl.port = p.clone();

@@ -315,11 +315,10 @@ fn check_camera(report: &mut PreflightReport, skip: bool, cfg: &Config) {
     }
     #[cfg(feature = "realsense")]
     {
-        use crate::hw::realsense::{probe, CameraSource, RealSenseConfig};
-        // Until the root config carries a `realsense` section, its defaults.
+        use crate::hw::realsense::{probe, CameraSource};
         let probed = probe(
             &cfg.camera,
-            &RealSenseConfig::default(),
+            &cfg.realsense,
             &CameraSource::Device,
             std::time::Duration::from_secs(2),
         );

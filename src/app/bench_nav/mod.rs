@@ -139,7 +139,11 @@ pub fn run_one(
         ("il", PolicyModel::Il(net)) => {
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
             let mut stack = Autonomy::new(&cfg)?;
-            stack.set_il_policy(Box::new(MorpIl::new((**net).clone(), cfg.robot.clone(), cfg.morp.lanes)?));
+            stack.set_il_policy(Box::new(MorpIl::new(
+                (**net).clone(),
+                cfg.robot.clone(),
+                cfg.morp.lanes,
+            )?));
             if let Some(refused) = stack.handle(&Command::SetLocalPolicy(LocalPolicyKind::Il), 0.0) {
                 anyhow::bail!("{refused}");
             }
