@@ -120,10 +120,10 @@ mod tests {
         let c = gazebo_camera();
         assert_eq!((c.width_px, c.height_px), (640, 480));
         assert!((c.hfov_deg - 77.33).abs() < 0.01, "{}", c.hfov_deg);
-        // fx = 320 / tan(hfov / 2) = 401.2 px, and square pixels.
+        // fx = 320 / tan(hfov / 2) = 399.9 px, and square pixels.
         let fx = 320.0 / (c.hfov_deg.to_radians() / 2.0).tan();
         let fy = 240.0 / (c.vfov_deg.to_radians() / 2.0).tan();
-        assert!((fx - fy).abs() < 1e-6 && (fx - 401.2).abs() < 0.1, "{fx} {fy}");
+        assert!((fx - fy).abs() < 1e-6 && (fx - 399.9).abs() < 0.1, "{fx} {fy}");
         c.validate().unwrap();
     }
 }

@@ -158,7 +158,8 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
     }
     let spec = LayoutSpec::original(1);
     let mut rows = Vec::new();
-    for (i, l) in lines.skip(ORIGINAL_SKIP_ROWS) {
+    // Every row is checked, the skipped ones too: a corrupt file is refused, not half-read.
+    for (k, (i, l)) in lines.enumerate() {
         let c: Vec<&str> = l.split(',').collect();
         let line = i + 1;
         if c.len() != 13 {
@@ -191,6 +192,9 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
             Point2::new(gx, gy),
             VelocityCommand::new(v, w),
         );
+        if k < ORIGINAL_SKIP_ROWS {
+            continue;
+        }
         rows.push(DemoRow {
             step,
             label: [v as f32, w as f32],

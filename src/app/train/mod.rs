@@ -361,6 +361,13 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         ),
     );
     let (train, val, n_val) = split(&demos, &args.val_files, &spec)?;
+    if train.is_empty() {
+        bail!(
+            "the {} demonstration files give no training windows of {} steps (too short, or all held out)",
+            demos.len(),
+            spec.history
+        );
+    }
     eprintln!(
         "behaviour cloning: {} training windows, {} validation windows ({n_val} of {} files held out)",
         train.len(),
