@@ -13,6 +13,7 @@ pub mod grid;
 pub mod grid_io;
 pub mod localize;
 pub mod morp;
+pub mod obstacles;
 pub mod orca;
 pub mod planner;
 pub mod policy;
