@@ -10,6 +10,7 @@
 
 pub mod autonomy;
 pub mod backend;
+pub mod baselines;
 pub mod bench_nav;
 pub mod bench_planning;
 pub mod cli;

@@ -6,6 +6,8 @@
 //! (within 0.5 m of the goal before 120 s, no collision), collision (the footprint touches a
 //! wall, an obstacle or a person, or a wheel meets a hazard it cannot cross), timeout.
 
+pub mod crowdnav;
+pub mod mt19937;
 pub mod suites;
 
 use std::fmt::Write as _;
@@ -16,18 +18,21 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
+use crate::app::baselines::{OrcaRobot, OrcaRobotParams};
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
+use crate::nav::obstacles::ObstacleParams;
 
 use suites::{build_suite, Episode};
 
 #[derive(Debug, Clone, Args)]
 pub struct NavBenchArgs {
-    /// The local policy: rb (MORP-RB).
+    /// The local policy: rb (MORP-RB) or orca (ORCA on depth obstacle detection).
     #[arg(long, default_value = "rb")]
     pub policy: String,
-    /// paper-dynamic, paper-static, original or floor-hazards.
+    /// paper-dynamic, paper-static, original, floor-hazards, crossing, crowdnav-circle or
+    /// crowdnav-square.
     #[arg(long, default_value = "paper-dynamic")]
     pub suite: String,
     /// Run only the first N episodes of the suite.
@@ -50,6 +55,13 @@ pub struct NavBenchArgs {
     pub data: PathBuf,
     #[arg(long)]
     pub json: bool,
+    /// CrowdNav suites only: a holonomic robot (the action is a velocity) instead of a unicycle.
+    #[arg(long)]
+    pub holonomic: bool,
+    /// CrowdNav suites only: `depth` (rendered frames through the obstacle pipeline, camera
+    /// field of view) or `perfect` (every human's true state, 360 degrees).
+    #[arg(long, default_value = "depth")]
+    pub perception: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -83,6 +95,9 @@ pub struct NavBenchReport {
     pub rows: Vec<EpisodeRow>,
 }
 
+/// The policies `--policy` knows.
+pub const POLICIES: [&str; 2] = ["rb", "orca"];
+
 /// Runs one episode with the named policy.
 pub fn run_one(cfg: &Config, policy: &str, ep: &Episode, params: &EpisodeParams) -> anyhow::Result<EpisodeResult> {
     let mut cfg = cfg.clone();
@@ -93,7 +108,11 @@ pub fn run_one(cfg: &Config, policy: &str, ep: &Episode, params: &EpisodeParams)
             let mut stack = Autonomy::new(&cfg)?;
             Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
         }
-        other => anyhow::bail!("unknown policy `{other}` (known: rb)"),
+        "orca" => {
+            let mut orca = OrcaRobot::new(&cfg.robot, &OrcaRobotParams::default(), &ObstacleParams::default())?;
+            Ok(run_episode(&mut sim, &mut orca, Some(ep.goal), params))
+        }
+        other => anyhow::bail!("unknown policy `{other}` (known: {})", POLICIES.join(", ")),
     }
 }
 
@@ -103,6 +122,26 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         anyhow::bail!(
             "--platform-factor {} must be a non-negative number",
             args.platform_factor
+        );
+    }
+    let perception = crowdnav::Perception::parse(&args.perception)?;
+    if crowdnav::Layout::from_suite(&args.suite).is_some() {
+        let results = crowdnav::run_suite(
+            cfg,
+            &args.suite,
+            &args.policy,
+            args.episodes,
+            args.holonomic,
+            perception,
+            args.seed,
+        )?;
+        return Ok((aggregate(args, &results), results));
+    }
+    if args.holonomic || perception != crowdnav::Perception::Depth {
+        anyhow::bail!(
+            "--holonomic and --perception perfect exist only in the CrowdNav suites ({}); `{}` runs the DPoom robot with its camera",
+            crowdnav::CROWDNAV_SUITES.join(", "),
+            args.suite
         );
     }
     let episodes = build_suite(&args.suite, args.seed, args.episodes, &args.data)?;

@@ -1,0 +1,90 @@
+//! Depth obstacle detection (the baselines' "Depth." column of Table II) against MORP on the
+//! same 848x480 frame as `benches/morp.rs`, in one process so the ratio can be quoted:
+//! voxel detection alone, the whole pipeline with tracking, MORP's 7-lane scan and MORP-RB's
+//! scan plus decision.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use dpoom::config::RobotConfig;
+use dpoom::hw::VelocityCommand;
+use dpoom::nav::depth::{CameraMount, DepthImage, Intrinsics};
+use dpoom::nav::geom::{Point2, Pose2};
+use dpoom::nav::morp::{MorpOutput, MorpParams, MorpScanner};
+use dpoom::nav::obstacles::{ObstacleParams, ObstaclePipeline, VoxelDetector};
+use dpoom::nav::policy::rb::{MorpRb, RbParams};
+use dpoom::nav::policy::{LocalPolicy, PolicyInput};
+
+/// The frame of `benches/morp.rs`: a floor and a 1 m tall box face 2 m ahead covering
+/// y in [-0.2, 0.1].
+fn render(intr: &Intrinsics, mount: &CameraMount) -> DepthImage {
+    let mut img = DepthImage::new_invalid(intr.width, intr.height);
+    for v in 0..intr.height {
+        for u in 0..intr.width {
+            let d = mount.ray_in_base(intr, u as f64, v as f64);
+            let mut t = if d[2] < 0.0 {
+                -mount.height_m / d[2]
+            } else {
+                f64::INFINITY
+            };
+            let tb = (2.0 - mount.forward_m) / d[0];
+            let (y, z) = (d[1] * tb, mount.height_m + d[2] * tb);
+            if tb > 0.0 && tb < t && (-0.2..=0.1).contains(&y) && (0.0..=1.0).contains(&z) {
+                t = tb;
+            }
+            if t.is_finite() && t < 20.0 {
+                img.set_m(u, v, t as f32);
+            }
+        }
+    }
+    img
+}
+
+fn benches(c: &mut Criterion) {
+    let intr = Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians());
+    let mount = CameraMount {
+        height_m: 0.126,
+        forward_m: 0.076,
+        lateral_m: 0.0,
+        pitch_down_rad: 0.0,
+    };
+    let img = render(&intr, &mount);
+    let params = ObstacleParams::default();
+
+    let mut det = VoxelDetector::new(&intr, &mount, &params).unwrap();
+    let mut clusters = Vec::new();
+    c.bench_function("obstacles_detect_848x480", |b| {
+        b.iter(|| det.detect(black_box(&img), &mut clusters).unwrap())
+    });
+
+    let mut pipe = ObstaclePipeline::new(&intr, &mount, &params).unwrap();
+    let mut t = 0.0;
+    c.bench_function("obstacles_pipeline_848x480", |b| {
+        b.iter(|| {
+            t += 1.0 / 30.0;
+            pipe.process(black_box(&img), t, Pose2::IDENTITY).unwrap().len()
+        })
+    });
+
+    let scanner = MorpScanner::new(&intr, &mount, &MorpParams::default()).unwrap();
+    let mut out = MorpOutput::default();
+    c.bench_function("morp_lanes_848x480_7_same_frame", |b| {
+        b.iter(|| scanner.scan(black_box(&img), &mut out).unwrap())
+    });
+
+    let mut rb = MorpRb::new(RbParams::default(), RobotConfig::default()).unwrap();
+    c.bench_function("morp_rb_scan_and_decide_848x480", |b| {
+        b.iter(|| {
+            scanner.scan(black_box(&img), &mut out).unwrap();
+            let input = PolicyInput {
+                lanes: &out.lanes,
+                goal_in_robot: Point2::new(4.0, 1.0),
+                velocity_now: VelocityCommand::new(0.2, 0.0),
+                last_command: VelocityCommand::new(0.2, 0.0),
+                dt_s: 0.033,
+            };
+            rb.decide(black_box(&input))
+        })
+    });
+}
+
+criterion_group!(obstacles, benches);
+criterion_main!(obstacles);
