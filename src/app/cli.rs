@@ -53,6 +53,8 @@ pub enum BenchCmd {
     Nav(crate::app::bench_nav::NavBenchArgs),
     /// Distance fields against scikit-fmm, and A* on a building map.
     Planning(crate::app::bench_planning::BenchArgs),
+    /// Per-step compute of each local policy on the same frames (the paper's Table II).
+    Runtime(crate::app::cmd_bench_runtime::RuntimeArgs),
 }
 
 #[derive(Debug, Args)]
@@ -97,6 +99,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Cmd::Preflight(args) => crate::app::cmd_preflight::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Nav(args)) => crate::app::bench_nav::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Planning(args)) => crate::app::bench_planning::run(&args, &cfg),
+        Cmd::Bench(BenchCmd::Runtime(args)) => crate::app::cmd_bench_runtime::run(&args, &cfg),
         Cmd::Config(args) => {
             if args.print {
                 let text = toml::to_string_pretty(&cfg).context("serialising the configuration")?;

@@ -14,6 +14,7 @@ pub mod baselines;
 pub mod bench_nav;
 pub mod bench_planning;
 pub mod cli;
+pub mod cmd_bench_runtime;
 pub mod cmd_log;
 pub mod cmd_morp;
 pub mod cmd_plan;
