@@ -2,6 +2,7 @@
 //! each separate file under `tests/` would link its own copy of the crate, which costs CI minutes
 //! for nothing.
 
+mod baselines_cli;
 mod config_fixtures;
 mod dynamixel_pty;
 mod mcap_python;
