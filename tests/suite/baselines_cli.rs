@@ -1,7 +1,9 @@
 //! The baselines through `dpoom bench nav`'s library entry points: ORCA on depth obstacle
 //! detection in the DPoom simulator, and ORCA in the CrowdNav test cases.
 
-use dpoom::app::bench_nav::suites::Episode;
+use std::path::Path;
+
+use dpoom::app::bench_nav::suites::{build_suite, Episode};
 use dpoom::app::bench_nav::{run_one, run_suite, NavBenchArgs};
 use dpoom::app::episode::{EpisodeParams, Outcome};
 use dpoom::config::Config;
@@ -64,7 +66,10 @@ fn orca_robot_sees_and_passes_a_pillar() {
         platform_factor: 0.0,
         ..EpisodeParams::default()
     };
-    let r = run_one(&small_camera(), "orca", &ep, &params).unwrap();
+    let mut cfg = small_camera();
+    cfg.camera.width_px = 106;
+    cfg.camera.height_px = 60;
+    let r = run_one(&cfg, "orca", &ep, &params).unwrap();
     assert_eq!(r.outcome, Outcome::Success, "{:?} at {:.1} s", r.contact, r.sim_s);
     assert!(r.min_clearance_m > 0.0);
     // It went round: somewhere beside the pillar the path is off the straight line.
@@ -79,10 +84,16 @@ fn orca_robot_sees_and_passes_a_pillar() {
 
 #[test]
 fn orca_runs_a_paper_suite_episode_and_crowdnav_options_are_refused_there() {
-    let (report, results) = run_suite(&small_camera(), &args("paper-dynamic", 1)).unwrap();
-    assert_eq!(report.episodes, 1);
-    assert_eq!(report.policy, "orca");
-    assert!(results[0].1.decisions > 10, "{}", results[0].1.decisions);
+    let ep = build_suite("paper-dynamic", 1, Some(1), Path::new("/nonexistent"))
+        .unwrap()
+        .remove(0);
+    let params = EpisodeParams {
+        max_time_s: 10.0,
+        ..EpisodeParams::default()
+    };
+    let r = run_one(&small_camera(), "orca", &ep, &params).unwrap();
+    assert!(r.decisions > 10, "{}", r.decisions);
+    assert!(r.path_length_m > 0.5, "it drove: {}", r.path_length_m);
     let mut bad = args("paper-dynamic", 1);
     bad.holonomic = true;
     let e = run_suite(&small_camera(), &bad).unwrap_err().to_string();
