@@ -5,6 +5,11 @@
 //! its command in simulated time (see [`crate::app::episode`]). Outcomes per episode: success
 //! (within 0.5 m of the goal before 120 s, no collision), collision (the footprint touches a
 //! wall, an obstacle or a person, or a wheel meets a hazard it cannot cross), timeout.
+//!
+//! Policies: `rb` (MORP-RB, [`crate::app::autonomy`]) and `orca` (ORCA on depth obstacle
+//! detection, [`crate::app::baselines`]). The `crowdnav-circle` and `crowdnav-square` suites
+//! run in CrowdNav's own 2-D environment instead of the DPoom simulator ([`crowdnav`]), with
+//! CrowdNav's outcome rules, `--holonomic` and `--perception perfect|depth`.
 
 pub mod crowdnav;
 pub mod mt19937;

@@ -52,7 +52,11 @@ pub fn build_suite(name: &str, seed: u64, episodes: Option<usize>, data_dir: &Pa
         "crossing" => paper_suite(seed, false, true),
         "original" => original_suite(seed, data_dir)?,
         "floor-hazards" => hazard_suite(seed),
-        other => bail!("unknown suite `{other}`; known suites: {}", SUITES.join(", ")),
+        other => bail!(
+            "unknown suite `{other}`; known suites: {}, {}",
+            SUITES.join(", "),
+            super::crowdnav::CROWDNAV_SUITES.join(", ")
+        ),
     };
     if let Some(n) = episodes {
         out.truncate(n);
