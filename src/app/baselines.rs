@@ -313,6 +313,22 @@ mod tests {
         assert!(closest(v) > closest(Vector2::new(0.26, 0.0)) + 0.05, "{v:?}");
     }
 
+    proptest::proptest! {
+        /// Whatever ORCA asks, the command is within the robot's limits, never backwards, and
+        /// turns toward the asked direction.
+        #[test]
+        fn unicycle_commands_stay_within_limits(vx in -3.0..3.0f64, vy in -3.0..3.0f64, yaw in -4.0..4.0f64) {
+            let r = RobotConfig::default();
+            let c = holonomic_to_unicycle(Vector2::new(vx, vy), yaw, 2.0, &r);
+            proptest::prop_assert!(c.linear_mps >= 0.0 && c.linear_mps <= r.max_linear_mps);
+            proptest::prop_assert!(c.angular_radps.abs() <= r.max_angular_radps);
+            let error = wrap_angle(vy.atan2(vx) - yaw);
+            if vx.hypot(vy) > 1e-3 && error.abs() > 1e-6 {
+                proptest::prop_assert!(c.angular_radps * error > 0.0);
+            }
+        }
+    }
+
     #[test]
     fn without_goal_or_perception_it_stops() {
         let mut r = robot();
