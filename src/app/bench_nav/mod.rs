@@ -5,7 +5,14 @@
 //! its command in simulated time (see [`crate::app::episode`]). Outcomes per episode: success
 //! (within 0.5 m of the goal before 120 s, no collision), collision (the footprint touches a
 //! wall, an obstacle or a person, or a wheel meets a hazard it cannot cross), timeout.
+//!
+//! Policies: `rb` (MORP-RB, [`crate::app::autonomy`]) and `orca` (ORCA on depth obstacle
+//! detection, [`crate::app::baselines`]). The `crowdnav-circle` and `crowdnav-square` suites
+//! run in CrowdNav's own 2-D environment instead of the DPoom simulator ([`crowdnav`]), with
+//! CrowdNav's outcome rules, `--holonomic` and `--perception perfect|depth`.
 
+pub mod crowdnav;
+pub mod mt19937;
 pub mod suites;
 
 use std::fmt::Write as _;
@@ -16,10 +23,12 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
+use crate::app::baselines::{OrcaRobot, OrcaRobotParams};
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
 use crate::app::telemetry::{Command, LocalPolicyKind};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
+use crate::nav::obstacles::ObstacleParams;
 use crate::nav::policy::il::{IlNet, MorpIl};
 
 use suites::{build_suite, Episode};
@@ -27,15 +36,17 @@ use suites::{build_suite, Episode};
 #[derive(Debug, Clone, Args)]
 pub struct NavBenchArgs {
     /// The local policy: rb (MORP-RB), il (MORP-IL, native model), il-original (the original
-    /// network, on the original Gazebo camera and MORP's compatibility mode) or expert (the
-    /// privileged expert that teaches MORP-IL: it sees the simulator's truth, an upper bound).
+    /// network, on the original Gazebo camera and MORP's compatibility mode), orca (ORCA on depth
+    /// obstacle detection) or expert (the privileged expert that teaches MORP-IL: it sees the
+    /// simulator's truth, an upper bound).
     #[arg(long, default_value = "rb")]
     pub policy: String,
     /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`:
     /// models/morp-il-native.safetensors.
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
-    /// paper-dynamic, paper-static, original or floor-hazards.
+    /// paper-dynamic, paper-static, original, floor-hazards, crossing, crowdnav-circle or
+    /// crowdnav-square.
     #[arg(long, default_value = "paper-dynamic")]
     pub suite: String,
     /// Run only the first N episodes of the suite.
@@ -58,6 +69,13 @@ pub struct NavBenchArgs {
     pub data: PathBuf,
     #[arg(long)]
     pub json: bool,
+    /// CrowdNav suites only: a holonomic robot (the action is a velocity) instead of a unicycle.
+    #[arg(long)]
+    pub holonomic: bool,
+    /// CrowdNav suites only: `depth` (rendered frames through the obstacle pipeline, camera
+    /// field of view) or `perfect` (every human's true state, 360 degrees).
+    #[arg(long, default_value = "depth")]
+    pub perception: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -104,13 +122,13 @@ pub const DEFAULT_IL_MODEL: &str = "models/morp-il-native.safetensors";
 /// Loads the model `policy` needs (`.pth` files are imported on the fly).
 pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<PolicyModel> {
     let path = match (policy, model) {
-        ("rb" | "expert", _) => return Ok(PolicyModel::None),
+        ("rb" | "expert" | "orca", _) => return Ok(PolicyModel::None),
         ("il", m) => m
             .map(Path::to_path_buf)
             .unwrap_or_else(|| PathBuf::from(DEFAULT_IL_MODEL)),
         ("il-original", Some(m)) => m.to_path_buf(),
         ("il-original", None) => PathBuf::from("../shared/data/dpoom/models/history4.pth"),
-        (other, _) => anyhow::bail!("unknown policy `{other}` (known: rb, il, il-original, expert)"),
+        (other, _) => anyhow::bail!("unknown policy `{other}` (known: {})", POLICIES.join(", ")),
     };
     let net = if path.extension().is_some_and(|e| e == "pth") {
         crate::app::cmd_policy::import_pth(&path)?
@@ -119,6 +137,9 @@ pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<P
     };
     Ok(PolicyModel::Il(Box::new(net)))
 }
+
+/// The policies `--policy` knows.
+pub const POLICIES: [&str; 5] = ["rb", "il", "il-original", "orca", "expert"];
 
 /// Runs one episode with the named policy.
 pub fn run_one(
@@ -156,7 +177,12 @@ pub fn run_one(
             let mut ctl = crate::app::il_original::OriginalIl::new((**net).clone(), cfg.robot.clone())?;
             Ok(run_episode(&mut sim, &mut ctl, Some(ep.goal), params))
         }
-        (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: rb, il, il-original)"),
+        ("orca", _) => {
+            let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
+            let mut orca = OrcaRobot::new(&cfg.robot, &OrcaRobotParams::default(), &ObstacleParams::default())?;
+            Ok(run_episode(&mut sim, &mut orca, Some(ep.goal), params))
+        }
+        (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: {})", POLICIES.join(", ")),
     }
 }
 
@@ -166,6 +192,26 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         anyhow::bail!(
             "--platform-factor {} must be a non-negative number",
             args.platform_factor
+        );
+    }
+    let perception = crowdnav::Perception::parse(&args.perception)?;
+    if crowdnav::Layout::from_suite(&args.suite).is_some() {
+        let results = crowdnav::run_suite(
+            cfg,
+            &args.suite,
+            &args.policy,
+            args.episodes,
+            args.holonomic,
+            perception,
+            args.seed,
+        )?;
+        return Ok((aggregate(args, &results), results));
+    }
+    if args.holonomic || perception != crowdnav::Perception::Depth {
+        anyhow::bail!(
+            "--holonomic and --perception perfect exist only in the CrowdNav suites ({}); `{}` runs the DPoom robot with its camera",
+            crowdnav::CROWDNAV_SUITES.join(", "),
+            args.suite
         );
     }
     let episodes = build_suite(&args.suite, args.seed, args.episodes, &args.data)?;
