@@ -11,7 +11,8 @@
 //! what follows (MORP-RB's rule; ORCA's linear program and the unicycle conversion), "total"
 //! their sum, the ratio of totals to MORP-RB's, and the total times the platform factor (the
 //! compute delay the navigation benchmark applies, standing for the target computer). Methods
-//! whose policies do not exist yet (MORP-IL, CADRL, SARL) are listed as not available.
+//! whose policies do not exist yet (CADRL, SARL), or MORP-IL without a loadable `il.model`, are
+//! listed as not available.
 
 use std::fmt::Write as _;
 use std::time::Instant;
@@ -137,6 +138,9 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
     let scanner = MorpScanner::new(&intr, &mount, &cfg.morp).context("MORP scanner")?;
     let mut rb = MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).context("MORP-RB")?;
     let orca = OrcaRobot::new(&cfg.robot, &OrcaRobotParams::default(), &ObstacleParams::default())?;
+    // MORP-IL from `il.model`; without a usable model its row says why.
+    let mut il = crate::app::train::load_il_policy(cfg).map_err(|e| format!("{e:#}"));
+    let mut il_dec = Vec::new();
     let mut morp_out = MorpOutput::default();
     let (mut rb_depth, mut rb_dec) = (Vec::new(), Vec::new());
     let (mut orca_depth, mut orca_dec) = (Vec::new(), Vec::new());
@@ -159,6 +163,12 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
             let t2 = Instant::now();
             rb_depth.push((t1 - t0).as_secs_f64());
             rb_dec.push((t2 - t1).as_secs_f64());
+            // MORP-IL decides on the same lanes (its depth processing is MORP's, timed above).
+            if let Ok(il) = &mut il {
+                let t0 = Instant::now();
+                std::hint::black_box(il.decide(&input));
+                il_dec.push(t0.elapsed().as_secs_f64());
+            }
 
             let t0 = Instant::now();
             let obstacles = pipeline.process(image, *stamp_s, *pose)?;
@@ -208,7 +218,10 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
         platform_factor: args.platform_factor,
         rows: vec![
             row("MORP-RB", rbd, rbc),
-            missing("MORP-IL", "not available (no trained MORP-IL policy in this build)"),
+            match &il {
+                Ok(_) => row("MORP-IL", rbd, ms(&mut il_dec)),
+                Err(why) => missing("MORP-IL", &format!("not available: {why}")),
+            },
             row("ORCA (depth detection)", od, oc),
             missing("CADRL (depth detection)", "not available (no CADRL policy yet)"),
             missing("SARL (depth detection)", "not available (no SARL policy yet)"),
