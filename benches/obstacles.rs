@@ -3,50 +3,20 @@
 //! voxel detection alone, the whole pipeline with tracking, MORP's 7-lane scan and MORP-RB's
 //! scan plus decision.
 
+mod common;
+
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dpoom::config::RobotConfig;
 use dpoom::hw::VelocityCommand;
-use dpoom::nav::depth::{CameraMount, DepthImage, Intrinsics};
 use dpoom::nav::geom::{Point2, Pose2};
 use dpoom::nav::morp::{MorpOutput, MorpParams, MorpScanner};
 use dpoom::nav::obstacles::{ObstacleParams, ObstaclePipeline, VoxelDetector};
 use dpoom::nav::policy::rb::{MorpRb, RbParams};
 use dpoom::nav::policy::{LocalPolicy, PolicyInput};
 
-/// The frame of `benches/morp.rs`: a floor and a 1 m tall box face 2 m ahead covering
-/// y in [-0.2, 0.1].
-fn render(intr: &Intrinsics, mount: &CameraMount) -> DepthImage {
-    let mut img = DepthImage::new_invalid(intr.width, intr.height);
-    for v in 0..intr.height {
-        for u in 0..intr.width {
-            let d = mount.ray_in_base(intr, u as f64, v as f64);
-            let mut t = if d[2] < 0.0 {
-                -mount.height_m / d[2]
-            } else {
-                f64::INFINITY
-            };
-            let tb = (2.0 - mount.forward_m) / d[0];
-            let (y, z) = (d[1] * tb, mount.height_m + d[2] * tb);
-            if tb > 0.0 && tb < t && (-0.2..=0.1).contains(&y) && (0.0..=1.0).contains(&z) {
-                t = tb;
-            }
-            if t.is_finite() && t < 20.0 {
-                img.set_m(u, v, t as f32);
-            }
-        }
-    }
-    img
-}
-
 fn benches(c: &mut Criterion) {
-    let intr = Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians());
-    let mount = CameraMount {
-        height_m: 0.126,
-        forward_m: 0.076,
-        lateral_m: 0.0,
-        pitch_down_rad: 0.0,
-    };
-    let img = render(&intr, &mount);
+    let (intr, mount) = common::d435_848x480();
+    let img = common::render(&intr, &mount);
     let params = ObstacleParams::default();
 
     let mut det = VoxelDetector::new(&intr, &mount, &params).unwrap();

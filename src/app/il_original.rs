@@ -18,7 +18,7 @@ use crate::config::{CameraConfig, Config, RobotConfig};
 use crate::hw::sim::render::DepthNoise;
 use crate::hw::{DepthFrame, VelocityCommand};
 use crate::nav::morp::compat;
-use crate::nav::policy::il::{History, IlNet, InputLayout, PredictScratch};
+use crate::nav::policy::il::{IlNet, IlRunner, InputLayout};
 use crate::nav::policy::limit_command;
 
 /// The original Gazebo depth camera (`gazebo_experiment_setup.json`, `sim_depth_camera`).
@@ -50,11 +50,8 @@ pub fn with_gazebo_camera(cfg: &Config) -> Config {
 
 /// The original network as an episode controller.
 pub struct OriginalIl {
-    net: IlNet,
+    runner: IlRunner,
     robot: RobotConfig,
-    history: History,
-    input: Vec<f32>,
-    scratch: PredictScratch,
     /// Frames the compatibility MORP could not process (wrong size), each answered with a stop.
     pub refused_frames: u64,
 }
@@ -71,11 +68,8 @@ impl OriginalIl {
             );
         }
         Ok(Self {
-            net,
+            runner: IlRunner::new(net),
             robot,
-            history: History::default(),
-            input: Vec::new(),
-            scratch: PredictScratch::default(),
             refused_frames: 0,
         })
     }
@@ -91,14 +85,13 @@ impl Controller for OriginalIl {
             self.refused_frames += 1;
             return stop;
         };
-        let spec = self.net.meta().input.clone();
-        let step = spec.original_step(&px, state.pose, goal.position(), state.last_command);
-        self.history.push(step, spec.history);
-        let window = self.history.window();
-        if spec.encode(&window, &mut self.input).is_err() {
-            return stop;
-        }
-        match self.net.predict(&self.input, &mut self.scratch) {
+        let step = self
+            .runner
+            .net()
+            .meta()
+            .input
+            .original_step(&px, state.pose, goal.position(), state.last_command);
+        match self.runner.step(step) {
             // The decision period bounds the acceleration step (20 Hz camera).
             Ok([v, w]) => limit_command(
                 VelocityCommand::new(v as f64, w as f64),

@@ -63,14 +63,58 @@ pub enum IlError {
     Lanes { model: usize, morp: usize },
 }
 
-/// The MORP-IL local policy.
+/// A network with its history window: push one encoded step, get the network's (v, omega).
+/// Shared by [`MorpIl`] and the original network's Gazebo controller.
 #[derive(Debug, Clone)]
-pub struct MorpIl {
+pub struct IlRunner {
     net: IlNet,
-    robot: RobotConfig,
     history: History,
     input: Vec<f32>,
     scratch: PredictScratch,
+}
+
+impl IlRunner {
+    pub fn new(net: IlNet) -> Self {
+        Self {
+            net,
+            history: History::default(),
+            input: Vec::new(),
+            scratch: PredictScratch::default(),
+        }
+    }
+
+    pub fn net(&self) -> &IlNet {
+        &self.net
+    }
+
+    /// The raw network input of the last step.
+    pub fn last_input(&self) -> &[f32] {
+        &self.input
+    }
+
+    /// Forgets the history (the next step warm-starts it).
+    pub fn reset(&mut self) {
+        self.history.clear();
+    }
+
+    /// Appends `step` and runs the network on the window: `(v, omega)`, unclamped, or why the
+    /// input did not fit.
+    pub fn step(&mut self, step: Step) -> Result<[f32; 2], String> {
+        let spec = &self.net.meta().input;
+        self.history.push(step, spec.history);
+        let window = self.history.window();
+        spec.encode(&window, &mut self.input).map_err(|e| e.to_string())?;
+        self.net
+            .predict(&self.input, &mut self.scratch)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// The MORP-IL local policy.
+#[derive(Debug, Clone)]
+pub struct MorpIl {
+    runner: IlRunner,
+    robot: RobotConfig,
     /// Set when a decision could not be made (the robot was stopped), cleared by the next one.
     last_error: Option<String>,
 }
@@ -91,22 +135,19 @@ impl MorpIl {
             });
         }
         Ok(Self {
-            net,
+            runner: IlRunner::new(net),
             robot,
-            history: History::default(),
-            input: Vec::new(),
-            scratch: PredictScratch::default(),
             last_error: None,
         })
     }
 
     pub fn net(&self) -> &IlNet {
-        &self.net
+        self.runner.net()
     }
 
     /// The raw network input of the last decision (what DAgger labels).
     pub fn last_input(&self) -> &[f32] {
-        &self.input
+        self.runner.last_input()
     }
 
     pub fn last_error(&self) -> Option<&str> {
@@ -116,21 +157,13 @@ impl MorpIl {
     /// The network's wanted command for `input`, before the robot's limits (updates the
     /// history). `None` when the input does not fit the model.
     pub fn wanted(&mut self, input: &PolicyInput) -> Option<VelocityCommand> {
-        let spec = &self.net.meta().input;
-        let h = spec.history;
-        let step = spec.native_step(input.lanes, input.goal_in_robot, input.last_command);
-        self.history.push(step, h);
-        let window = self.history.window();
-        let spec = self.net.meta().input.clone();
-        let out = spec
-            .encode(&window, &mut self.input)
-            .map_err(|e| e.to_string())
-            .and_then(|()| {
-                self.net
-                    .predict(&self.input, &mut self.scratch)
-                    .map_err(|e| e.to_string())
-            });
-        match out {
+        let step = self
+            .runner
+            .net()
+            .meta()
+            .input
+            .native_step(input.lanes, input.goal_in_robot, input.last_command);
+        match self.runner.step(step) {
             Ok([v, w]) => {
                 self.last_error = None;
                 Some(VelocityCommand::new(v as f64, w as f64))
@@ -159,7 +192,7 @@ impl LocalPolicy for MorpIl {
     }
 
     fn reset(&mut self) {
-        self.history.clear();
+        self.runner.reset();
     }
 }
 
