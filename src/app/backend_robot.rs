@@ -603,6 +603,66 @@ mod tests {
         }
     }
 
+    /// The backend on its own thread with every channel it talks through.
+    struct Harness {
+        cmd_tx: watch::Sender<StampedCommand>,
+        frame_rx: watch::Receiver<Option<Arc<DepthFrame>>>,
+        sensor_rx: mpsc::Receiver<SensorMsg>,
+        status_rx: watch::Receiver<RobotStatus>,
+        backend: std::thread::JoinHandle<anyhow::Result<RobotStatus>>,
+    }
+
+    fn spawn_backend<D>(
+        drive: D,
+        camera: FakeCamera,
+        clock: WallClock,
+        shared: &Arc<Shared>,
+        drive_period_s: f64,
+    ) -> Harness
+    where
+        D: DriveBase + Battery + Send + 'static,
+    {
+        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
+            stamp_s: f64::NEG_INFINITY,
+            cmd: VelocityCommand::STOP,
+        });
+        let (frame_tx, frame_rx) = watch::channel(None);
+        let (sensor_tx, sensor_rx) = mpsc::channel(4096);
+        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
+        let (status_tx, status_rx) = watch::channel(RobotStatus::default());
+        let out = BackendOutputs {
+            frames: frame_tx,
+            sensors: sensor_tx,
+            truth: truth_tx,
+        };
+        let params = RobotBackendParams {
+            drive_period_s,
+            ..Default::default()
+        };
+        let backend_shared = shared.clone();
+        let backend = std::thread::spawn(move || {
+            run_robot_backend(
+                drive,
+                camera,
+                clock,
+                RobotIo {
+                    commands: cmd_rx,
+                    out,
+                    status: status_tx,
+                },
+                backend_shared,
+                params,
+            )
+        });
+        Harness {
+            cmd_tx,
+            frame_rx,
+            sensor_rx,
+            status_rx,
+            backend,
+        }
+    }
+
     fn eventually(what: &str, mut cond: impl FnMut() -> bool) {
         let deadline = Instant::now() + Duration::from_millis(800);
         while !cond() {
@@ -630,38 +690,13 @@ mod tests {
             last_frame_s: f64::NEG_INFINITY,
         };
         let shared = Arc::new(Shared::default());
-        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
-            stamp_s: f64::NEG_INFINITY,
-            cmd: VelocityCommand::STOP,
-        });
-        let (frame_tx, frame_rx) = watch::channel(None);
-        let (sensor_tx, mut sensor_rx) = mpsc::channel(4096);
-        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
-        let (status_tx, status_rx) = watch::channel(RobotStatus::default());
-        let out = BackendOutputs {
-            frames: frame_tx,
-            sensors: sensor_tx,
-            truth: truth_tx,
-        };
-        let params = RobotBackendParams {
-            drive_period_s: 0.01,
-            ..Default::default()
-        };
-        let backend_shared = shared.clone();
-        let backend = std::thread::spawn(move || {
-            run_robot_backend(
-                drive,
-                camera,
-                clock,
-                RobotIo {
-                    commands: cmd_rx,
-                    out,
-                    status: status_tx,
-                },
-                backend_shared,
-                params,
-            )
-        });
+        let Harness {
+            cmd_tx,
+            frame_rx,
+            mut sensor_rx,
+            status_rx,
+            backend,
+        } = spawn_backend(drive, camera, clock, &shared, 0.01);
 
         // A control loop stand-in: a fresh forward command every 10 ms while `commanding`.
         let commanding = Arc::new(AtomicBool::new(true));
@@ -753,38 +788,12 @@ mod tests {
         };
         let shared = Arc::new(Shared::default());
         shared.estop.store(true, Ordering::SeqCst);
-        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
-            stamp_s: f64::NEG_INFINITY,
-            cmd: VelocityCommand::STOP,
-        });
-        let (frame_tx, _frame_rx) = watch::channel(None);
-        let (sensor_tx, _sensor_rx) = mpsc::channel(4096);
-        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
-        let (status_tx, status_rx) = watch::channel(RobotStatus::default());
-        let out = BackendOutputs {
-            frames: frame_tx,
-            sensors: sensor_tx,
-            truth: truth_tx,
-        };
-        let params = RobotBackendParams {
-            drive_period_s: 0.005,
-            ..Default::default()
-        };
-        let backend_shared = shared.clone();
-        let backend = std::thread::spawn(move || {
-            run_robot_backend(
-                drive,
-                camera,
-                clock,
-                RobotIo {
-                    commands: cmd_rx,
-                    out,
-                    status: status_tx,
-                },
-                backend_shared,
-                params,
-            )
-        });
+        let Harness {
+            cmd_tx,
+            status_rx,
+            backend,
+            ..
+        } = spawn_backend(drive, camera, clock, &shared, 0.005);
         for _ in 0..10 {
             cmd_tx
                 .send(StampedCommand {
