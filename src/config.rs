@@ -239,6 +239,10 @@ pub struct Config {
     pub dynamixel: crate::hw::dynamixel::DynamixelConfig,
     /// The RealSense camera (hardware backend, feature `realsense`).
     pub realsense: crate::hw::realsense::RealSenseConfig,
+    /// Depth obstacle detection (the point-cloud pipeline of the ORCA baseline).
+    pub obstacles: crate::nav::obstacles::ObstacleParams,
+    /// The ORCA robot baseline.
+    pub orca_robot: crate::app::baselines::OrcaRobotParams,
     /// Session recording to MCAP.
     pub recorder: crate::app::recorder::RecorderParams,
 }
@@ -259,6 +263,8 @@ impl Config {
         self.console.validate()?;
         self.dynamixel.validate()?;
         self.realsense.validate()?;
+        self.obstacles.validate()?;
+        self.orca_robot.validate()?;
         self.recorder.validate()?;
         Ok(())
     }

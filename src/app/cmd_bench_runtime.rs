@@ -21,7 +21,7 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use crate::app::baselines::{OrcaRobot, OrcaRobotParams};
+use crate::app::baselines::OrcaRobot;
 use crate::app::episode::{EpisodeParams, RobotState};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
@@ -29,7 +29,7 @@ use crate::hw::{Clock, DepthCamera, DriveBase, VelocityCommand};
 use crate::nav::depth::DepthImage;
 use crate::nav::geom::Pose2;
 use crate::nav::morp::{MorpOutput, MorpScanner};
-use crate::nav::obstacles::{ObstacleParams, ObstaclePipeline};
+use crate::nav::obstacles::ObstaclePipeline;
 use crate::nav::policy::rb::MorpRb;
 use crate::nav::policy::{LocalPolicy, PolicyInput};
 
@@ -137,7 +137,7 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
     let mount = cfg.camera.mount();
     let scanner = MorpScanner::new(&intr, &mount, &cfg.morp).context("MORP scanner")?;
     let mut rb = MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).context("MORP-RB")?;
-    let orca = OrcaRobot::new(&cfg.robot, &OrcaRobotParams::default(), &ObstacleParams::default())?;
+    let orca = OrcaRobot::new(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
     // MORP-IL from `il.model`; without a usable model its row says why.
     let mut il = crate::app::train::load_il_policy(cfg).map_err(|e| format!("{e:#}"));
     let mut il_dec = Vec::new();
@@ -146,7 +146,7 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
     let (mut orca_depth, mut orca_dec) = (Vec::new(), Vec::new());
     for _ in 0..args.reps {
         // A fresh tracker per repetition: each pass sees the frames as a live run would.
-        let mut pipeline = ObstaclePipeline::new(&intr, &mount, &ObstacleParams::default())?;
+        let mut pipeline = ObstaclePipeline::new(&intr, &mount, &cfg.obstacles)?;
         for (stamp_s, pose, image) in &frames {
             let goal = pose.compose(&Pose2::new(5.0, 0.0, 0.0));
             let t0 = Instant::now();

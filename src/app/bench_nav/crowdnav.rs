@@ -47,7 +47,7 @@ use crate::hw::sim::simulator::Scenario;
 use crate::hw::sim::world::{Cylinder, World};
 use crate::nav::depth::DepthImage;
 use crate::nav::geom::{Point2, Pose2, Vector2};
-use crate::nav::obstacles::{Obstacle, ObstacleParams, ObstaclePipeline};
+use crate::nav::obstacles::{Obstacle, ObstaclePipeline};
 use crate::nav::orca::{compute_orca_velocity, AgentParams, AgentState, OrcaAgent};
 
 use super::mt19937::Mt19937;
@@ -308,7 +308,7 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
             noise.max_range_m = cam.max_range_m;
             Some((
                 DepthRenderer::new(intr, mount, noise),
-                ObstaclePipeline::new(&intr, &mount, &ObstacleParams::default())?,
+                ObstaclePipeline::new(&intr, &mount, &setup.cfg.obstacles)?,
                 DepthImage::new_invalid(intr.width, intr.height),
                 ChaCha8Rng::seed_from_u64(setup.noise_seed ^ 0xCA3E),
             ))

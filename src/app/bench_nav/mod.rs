@@ -23,12 +23,11 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
-use crate::app::baselines::{OrcaRobot, OrcaRobotParams};
+use crate::app::baselines::OrcaRobot;
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
 use crate::app::telemetry::{Command, LocalPolicyKind};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
-use crate::nav::obstacles::ObstacleParams;
 use crate::nav::policy::il::{IlNet, MorpIl};
 
 use suites::{build_suite, Episode};
@@ -179,7 +178,7 @@ pub fn run_one(
         }
         ("orca", _) => {
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
-            let mut orca = OrcaRobot::new(&cfg.robot, &OrcaRobotParams::default(), &ObstacleParams::default())?;
+            let mut orca = OrcaRobot::new(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
             Ok(run_episode(&mut sim, &mut orca, Some(ep.goal), params))
         }
         (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: {})", POLICIES.join(", ")),
