@@ -34,7 +34,7 @@ pub enum Cmd {
     Plan(crate::app::cmd_plan::PlanArgs),
     /// SLAM: optimise a g2o pose graph, map a CARMEN laser log, or run in the simulator.
     Slam(crate::app::cmd_slam::SlamArgs),
-    /// Benchmarks: navigation success rates, planning and distance-field speed.
+    /// Benchmarks: navigation success rates, per-step runtime (Table II), planning and distance fields.
     #[command(subcommand)]
     Bench(BenchCmd),
     /// Inspect and repair session logs (MCAP).
