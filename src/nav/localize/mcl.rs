@@ -983,12 +983,6 @@ pub(crate) mod tests {
             l.set_pose(guess, 1.0, 0.52).unwrap();
             assert_eq!(l.particles().0.len(), 5000);
             let run = drive(&mut l, &grid, &truth[..60], seed);
-            if std::env::var("LOC_DEBUG").is_ok() {
-                for (k, (e, t)) in run.iter().enumerate() {
-                    let (d, a) = err(e, t);
-                    eprintln!("seed {seed} scan {k}: {} n {} d {d:.3} a {a:.3} sxy {:.3} syaw {:.3} w {:.2} spread {:.2} refined {} inl {:.2}", e.state, e.particles, e.sigma_xy_m(), e.sigma_yaw_rad(), e.cluster_weight, e.spread_m, e.refined, e.inlier_fraction);
-                }
-            }
             // within 3 s (30 scans at 10 Hz): tracking, and right
             let ok = run[..30].iter().position(|(e, t)| {
                 let (d, a) = err(e, t);
@@ -1030,10 +1024,6 @@ pub(crate) mod tests {
             let o = l.push_scan(4.0 + k as f64 * 0.1, rng_odom, &scan);
             saw_lost |= o.estimate.state == LocalizationState::Lost;
             let (d, a) = err(&o.estimate, t);
-            if std::env::var("LOC_DEBUG").is_ok() {
-                let e = o.estimate;
-                eprintln!("kidnap scan {k}: {} n {} d {d:.3} a {a:.3} sxy {:.3} w {:.2} spread {:.2} inl {:.2} glob {} reloc {}", e.state, e.particles, e.sigma_xy_m(), e.cluster_weight, e.spread_m, e.inlier_fraction, o.global_proposal, o.relocalization_started);
-            }
             if k > 0 && o.estimate.state == LocalizationState::Tracking && d < 0.1 && a < 0.1 {
                 recovered = Some(k);
                 break;
