@@ -1234,15 +1234,7 @@ pub(crate) mod tests {
 
     /// A finished 2 s synthetic recording in `dir`, loaded, with the poses it was driven through.
     pub(crate) fn synthetic_timeline(dir: &std::path::Path) -> (Timeline, Vec<Pose2>) {
-        use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
-        let params = RecorderParams {
-            fsync: false,
-            ..RecorderParams::default()
-        };
-        let mut rec = Recorder::create(dir, &SessionMeta::default(), &params).unwrap();
-        let poses = synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
-        let path = rec.path().to_path_buf();
-        rec.finish().unwrap();
+        let (path, poses) = crate::app::recorder::synth::recording(dir, 2.0).unwrap();
         (Timeline::load(&path, true).unwrap(), poses)
     }
 

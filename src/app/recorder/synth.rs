@@ -50,6 +50,20 @@ pub fn lanes(stamp_s: f64) -> Vec<LaneView> {
         .collect()
 }
 
+/// A finished synthetic recording in `dir` ([`drive`] for `seconds` at 20 Hz with 32x24 depth,
+/// no fsync): its path and the poses recorded. The fixture of the replay and demonstration tests.
+pub fn recording(dir: &std::path::Path, seconds: f64) -> Result<(std::path::PathBuf, Vec<Pose2>), RecorderError> {
+    let params = super::RecorderParams {
+        fsync: false,
+        ..super::RecorderParams::default()
+    };
+    let mut rec = Recorder::create(dir, &super::SessionMeta::default(), &params)?;
+    let poses = drive(&mut rec, seconds, 20.0, (32, 24))?;
+    let path = rec.path().to_path_buf();
+    rec.finish()?;
+    Ok((path, poses))
+}
+
 /// Drives `seconds` of session at `rate_hz` control steps and returns the estimated poses
 /// recorded (one per telemetry). Depth frames arrive every step (the recorder throttles them),
 /// the map changes every half second, the path every two seconds; there is a bookmark at 1 s.

@@ -452,17 +452,10 @@ mod tests {
 
     #[test]
     fn teleop_decisions_of_a_session_log_become_native_rows() {
-        use crate::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
+        use crate::app::recorder::synth;
         let dir = tempfile::tempdir().unwrap();
-        let params = RecorderParams {
-            fsync: false,
-            ..RecorderParams::default()
-        };
-        let mut rec = Recorder::create(dir.path(), &SessionMeta::default(), &params).unwrap();
         // 2 s at 20 Hz from t = 0.05 s: teleop while t < 1 s (19 decisions), MORP-RB after; 5 lanes.
-        synth::drive(&mut rec, 2.0, 20.0, (32, 24)).unwrap();
-        let path = rec.path().to_path_buf();
-        rec.finish().unwrap();
+        let (path, _) = synth::recording(dir.path(), 2.0).unwrap();
         let spec = LayoutSpec::native(4, 5);
         let d = parse_mcap_demo(&path, &spec).unwrap();
         assert_eq!(d.rows.len(), 19);
