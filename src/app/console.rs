@@ -47,12 +47,25 @@ pub fn run_console_on_sim(args: &RunArgs, cfg: Config) -> anyhow::Result<()> {
     // tasks start, not on the control loop.
     let planning = PlanningMap::new((*map).clone(), &cfg.planner);
     let sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
+    let mut autonomy = Autonomy::new(&cfg).context("building the control stack")?;
+    // The world's true map stands for a saved map until localization runs in the loop.
+    // On its own thread: one A* must not hold up the next frame's decision.
+    autonomy.set_planning_map_background(planning)?;
+    // MORP-IL is loaded here too (a file read), once; the operator switches to it live (`i`).
+    let il_note = crate::app::run::install_il(&mut autonomy, &cfg, args.policy)?;
+    let stack = Stack { autonomy, il_note };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting tokio")?;
-    rt.block_on(console_main(args.clone(), cfg, sim, map, planning))
+    rt.block_on(console_main(args.clone(), cfg, sim, map, stack))
+}
+
+/// The control stack, built before the tasks start, and what loading MORP-IL had to say.
+struct Stack {
+    autonomy: Autonomy,
+    il_note: Option<String>,
 }
 
 /// Channels between the tasks, created once.
@@ -73,7 +86,7 @@ async fn console_main(
     cfg: Config,
     sim: Simulator,
     map: Arc<OccupancyGrid>,
-    planning: PlanningMap,
+    stack: Stack,
 ) -> anyhow::Result<()> {
     let shared = Arc::new(Shared::default());
     let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
@@ -117,7 +130,7 @@ async fn console_main(
         start: args.record.record,
         world: cfg.sim.world.clone(),
     };
-    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, planning, recording, args.policy));
+    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, stack, recording));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
         config: cfg.console.clone(),
         color: crate::app::ui::theme::ColorMode::from_env(args.color),
@@ -260,14 +273,10 @@ async fn control_task(
     cfg: Config,
     mut w: Wiring,
     map: Arc<OccupancyGrid>,
-    planning: PlanningMap,
+    stack: Stack,
     recording: Recording,
-    start_policy: crate::app::run::PolicyChoice,
 ) -> anyhow::Result<()> {
-    let mut autonomy = Autonomy::new(&cfg)?;
-    // The world's true map stands for a saved map until localization runs in the loop.
-    // On its own thread: one A* must not hold up the next frame's decision.
-    autonomy.set_planning_map_background(planning)?;
+    let Stack { mut autonomy, il_note } = stack;
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
@@ -279,8 +288,7 @@ async fn control_task(
     if recording.start {
         start_recording(&cfg, &recording, &w, &mut rec, w.shared.clock_s());
     }
-    // MORP-IL is loaded once; the operator switches to it live (`i`).
-    if let Some(note) = crate::app::run::install_il(&mut autonomy, &cfg, start_policy)? {
+    if let Some(note) = il_note {
         log_line(&w, &mut rec, w.shared.clock_s(), LogLevel::Warn, note);
     }
     loop {
