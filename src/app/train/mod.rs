@@ -85,6 +85,9 @@ pub struct TrainArgs {
     /// Folder where generated demonstrations are kept (native CSVs).
     #[arg(long)]
     pub save_demos: Option<PathBuf>,
+    /// The shared data folder (for the `original` suite in `--suites`).
+    #[arg(long, default_value = "../shared/data")]
+    pub data: PathBuf,
     /// Rollout threads.
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
@@ -279,7 +282,8 @@ fn rollouts_as_demos(
         );
     })?;
     let successes = rs.iter().filter(|r| r.result.outcome == Outcome::Success).count();
-    let spec = LayoutSpec::native(4, cfg.morp.lanes);
+    // Rows are encoded the same whatever H (the window is cut later), so any H parses them.
+    let spec = LayoutSpec::native(1, cfg.morp.lanes);
     let mut out = Vec::new();
     for (ep, r) in episodes.iter().zip(&rs) {
         // An expert run that failed is not a demonstration of the task; DAgger rollouts are kept
@@ -310,7 +314,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&args.beta) {
         bail!("--beta {} must lie in [0, 1]", args.beta);
     }
-    let data = PathBuf::from("../shared/data");
+    let data = args.data.clone();
     let native_spec = LayoutSpec::native(args.history, cfg.morp.lanes);
     let mut demos = load_demos(&args.demos, Some(&native_spec))?;
     let mut next_seed = 1000 + args.seed * 100;
