@@ -3,17 +3,10 @@
 
 use dpoom::nav::depth::{CameraMount, DepthImage, Intrinsics};
 
-/// The D435i at 848x480 on the DPoom mount (0.126 m high, 0.076 m ahead, level).
+/// The D435i at 848x480 on the DPoom mount: the configuration's default camera.
 pub fn d435_848x480() -> (Intrinsics, CameraMount) {
-    (
-        Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians()),
-        CameraMount {
-            height_m: 0.126,
-            forward_m: 0.076,
-            lateral_m: 0.0,
-            pitch_down_rad: 0.0,
-        },
-    )
+    let cam = dpoom::config::CameraConfig::default();
+    (cam.intrinsics(), cam.mount())
 }
 
 /// A camera over a floor with a 1 m tall box face 2 m ahead covering y in [-0.2, 0.1].

@@ -268,17 +268,8 @@ impl ObstaclePipeline {
 pub(crate) mod testutil {
     use super::*;
 
-    pub fn camera() -> (Intrinsics, CameraMount) {
-        (
-            Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians()),
-            CameraMount {
-                height_m: 0.126,
-                forward_m: 0.076,
-                lateral_m: 0.0,
-                pitch_down_rad: 0.0,
-            },
-        )
-    }
+    /// The DPoom default camera (MORP's test scenes use the same one).
+    pub use crate::nav::morp::testscene::dpoom_camera as camera;
 
     /// A depth frame of the floor and vertical cylinders `(x, y, radius, height)` in
     /// `base_link`, ray-cast exactly.
