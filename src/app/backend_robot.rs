@@ -551,7 +551,7 @@ fn watch_ctrl_c(shared: Arc<Shared>) {
 mod tests {
     use super::*;
     use crate::config::RobotConfig;
-    use crate::hw::dynamixel::emulator::{EmulatedPort, PtyEmulator, Xm430Bus};
+    use crate::hw::dynamixel::emulator::{emulated_wheel_drive, PtyEmulator, Xm430Bus};
     use crate::hw::dynamixel::{DynamixelConfig, DynamixelDrive};
     use crate::hw::{DepthFrame, ImuSample};
     use crate::nav::depth::{CameraMount, DepthImage, Intrinsics};
@@ -772,15 +772,7 @@ mod tests {
     #[test]
     fn the_e_stop_holds_the_wheels_and_a_dead_bus_ends_the_backend_with_an_error() {
         let clock = WallClock::new();
-        let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
-        let port = EmulatedPort::new(bus.clone(), Box::new(clock));
-        let unplug = port.unplug_switch();
-        let dxl = DynamixelConfig {
-            response_timeout_ms: 5.0,
-            retries: 1,
-            ..Default::default()
-        };
-        let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+        let (bus, unplug, drive) = emulated_wheel_drive(clock).unwrap();
         let camera = FakeCamera {
             healthy: Arc::new(AtomicBool::new(true)),
             clock,
@@ -815,14 +807,7 @@ mod tests {
     #[test]
     fn a_headless_run_decides_on_frames_and_ends_with_the_wheels_stopped_and_torque_off() {
         let clock = WallClock::new();
-        let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
-        let port = EmulatedPort::new(bus.clone(), Box::new(clock));
-        let dxl = DynamixelConfig {
-            response_timeout_ms: 5.0,
-            retries: 1,
-            ..Default::default()
-        };
-        let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+        let (bus, _, drive) = emulated_wheel_drive(clock).unwrap();
         let camera = FakeCamera {
             healthy: Arc::new(AtomicBool::new(true)),
             clock,

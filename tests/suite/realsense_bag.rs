@@ -237,10 +237,9 @@ fn probe_measures_the_recorded_rate_and_a_missing_recording_is_an_error() {
 fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_ends() {
     use dpoom::app::backend::Shared;
     use dpoom::app::backend_robot::{drive_headless, HeadlessRun, RobotBackendParams, WallClock};
-    use dpoom::config::{Config, RobotConfig};
-    use dpoom::hw::dynamixel::emulator::{EmulatedPort, Xm430Bus};
-    use dpoom::hw::dynamixel::{DynamixelConfig, DynamixelDrive};
-    use std::sync::{Arc, Mutex};
+    use dpoom::config::Config;
+    use dpoom::hw::dynamixel::emulator::emulated_wheel_drive;
+    use std::sync::Arc;
 
     let Some(path) = bag() else { return };
     let clock = WallClock::new();
@@ -255,14 +254,7 @@ fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_en
         Box::new(clock),
     )
     .unwrap();
-    let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
-    let port = EmulatedPort::new(bus.clone(), Box::new(clock));
-    let dxl = DynamixelConfig {
-        response_timeout_ms: 5.0,
-        retries: 1,
-        ..Default::default()
-    };
-    let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
+    let (bus, _, drive) = emulated_wheel_drive(clock).unwrap();
     let run = HeadlessRun {
         camera_label: path.display().to_string(),
         goal: None,

@@ -588,6 +588,29 @@ fn serve(mut master: serialport::TTYPort, bus: Arc<Mutex<Xm430Bus>>, stop: Arc<A
     // Dropping `master` here closes it; with `vanish` that is the point.
 }
 
+/// What [`emulated_wheel_drive`] returns: the bus, the unplug switch and the drive.
+pub type EmulatedWheels = (
+    Arc<Mutex<Xm430Bus>>,
+    Arc<AtomicBool>,
+    super::DynamixelDrive<EmulatedPort>,
+);
+
+/// A wheel drive on an emulated wheel pair in memory, with short bus timeouts (5 ms, one retry),
+/// for tests of what runs on the drive: the bus (to read the motors' state), the switch that
+/// unplugs the port, and the opened drive.
+pub fn emulated_wheel_drive(clock: impl Clock + Clone + Send + 'static) -> Result<EmulatedWheels, crate::hw::HwError> {
+    let bus = Arc::new(Mutex::new(Xm430Bus::wheel_pair()));
+    let port = EmulatedPort::new(bus.clone(), Box::new(clock.clone()));
+    let unplug = port.unplug_switch();
+    let dxl = super::DynamixelConfig {
+        response_timeout_ms: 5.0,
+        retries: 1,
+        ..Default::default()
+    };
+    let drive = super::DynamixelDrive::open(port, &dxl, &crate::config::RobotConfig::default(), Box::new(clock))?;
+    Ok((bus, unplug, drive))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
