@@ -54,6 +54,8 @@ pub struct OriginalIl {
     robot: RobotConfig,
     /// Frames the compatibility MORP could not process (wrong size), each answered with a stop.
     pub refused_frames: u64,
+    /// Stamp of the previous decision: the time since it bounds the acceleration step.
+    last_stamp_s: Option<f64>,
 }
 
 impl OriginalIl {
@@ -71,13 +73,17 @@ impl OriginalIl {
             runner: IlRunner::new(net),
             robot,
             refused_frames: 0,
+            last_stamp_s: None,
         })
     }
 }
 
 impl Controller for OriginalIl {
     fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
-        let stop = limit_command(VelocityCommand::STOP, state.last_command, 0.05, &self.robot);
+        // The first decision assumes one period of the original 20 Hz camera.
+        let dt_s = self.last_stamp_s.map_or(0.05, |t| state.stamp_s - t);
+        self.last_stamp_s = Some(state.stamp_s);
+        let stop = limit_command(VelocityCommand::STOP, state.last_command, dt_s, &self.robot);
         let Some(goal) = state.goal else {
             return stop;
         };
@@ -92,11 +98,10 @@ impl Controller for OriginalIl {
             .input
             .original_step(&px, state.pose, goal.position(), state.last_command);
         match self.runner.step(step) {
-            // The decision period bounds the acceleration step (20 Hz camera).
             Ok([v, w]) => limit_command(
                 VelocityCommand::new(v as f64, w as f64),
                 state.last_command,
-                0.05,
+                dt_s,
                 &self.robot,
             ),
             Err(_) => stop,

@@ -40,8 +40,8 @@ pub struct NavBenchArgs {
     /// simulator's truth, an upper bound).
     #[arg(long, default_value = "rb")]
     pub policy: String,
-    /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`:
-    /// models/morp-il-native.safetensors.
+    /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`: `il.model`
+    /// of the configuration.
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
     /// paper-dynamic, paper-static, original, floor-hazards, crossing, crowdnav-circle or
@@ -115,16 +115,12 @@ pub enum PolicyModel {
     Il(Box<IlNet>),
 }
 
-/// Where the shipped native model lives.
-pub const DEFAULT_IL_MODEL: &str = "models/morp-il-native.safetensors";
-
 /// Loads the model `policy` needs (`.pth` files are imported on the fly).
-pub fn load_policy_model(policy: &str, model: Option<&Path>) -> anyhow::Result<PolicyModel> {
+/// `il` without `--model` takes the configuration's `il.model`, as the console and `run` do.
+pub fn load_policy_model(cfg: &Config, policy: &str, model: Option<&Path>) -> anyhow::Result<PolicyModel> {
     let path = match (policy, model) {
         ("rb" | "expert" | "orca", _) => return Ok(PolicyModel::None),
-        ("il", m) => m
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from(DEFAULT_IL_MODEL)),
+        ("il", m) => m.map(Path::to_path_buf).unwrap_or_else(|| cfg.il.model.clone()),
         ("il-original", Some(m)) => m.to_path_buf(),
         ("il-original", None) => PathBuf::from("../shared/data/dpoom/models/history4.pth"),
         (other, _) => anyhow::bail!("unknown policy `{other}` (known: {})", POLICIES.join(", ")),
@@ -219,7 +215,7 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         full_frames: args.full_frames,
         ..EpisodeParams::default()
     };
-    let model = load_policy_model(&args.policy, args.model.as_deref())?;
+    let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
         let r = run_one(cfg, &args.policy, &model, &ep, &params).with_context(|| format!("episode {}", ep.name))?;
