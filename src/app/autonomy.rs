@@ -93,6 +93,8 @@ pub struct Autonomy {
     path: Vec<Point2<f64>>,
     follower: FollowerState,
     replan_requested: bool,
+    /// The planning map was replaced by a newer one: plan again, keeping the path meanwhile.
+    map_refreshed: bool,
     /// The global planner, when the robot has a map (see [`Autonomy::set_planning_map`]).
     planner: Option<Planner>,
     /// Why planning to the current goal last failed; cleared by a new goal or map.
@@ -102,6 +104,8 @@ pub struct Autonomy {
     last_cmd: VelocityCommand,
     last_decision_s: Option<f64>,
     fault: Option<String>,
+    /// Whether the pose given to `decide_frame` can be driven on (localization tracking).
+    localized: bool,
 }
 
 /// Where plans come from.
@@ -132,6 +136,8 @@ impl Planner {
 
 struct PlanRequest {
     id: u64,
+    /// The map to plan on: the newest one when the request was made (SLAM's map grows).
+    map: Arc<PlanningMap>,
     start: Point2<f64>,
     goal: Point2<f64>,
 }
@@ -143,13 +149,13 @@ struct PlanResult {
 
 /// The planner thread: answers the newest request, dropping older ones still queued, until the
 /// request channel closes (the map was replaced or the stack dropped).
-fn planner_thread(map: Arc<PlanningMap>, requests: Receiver<PlanRequest>, results: SyncSender<PlanResult>) {
+fn planner_thread(requests: Receiver<PlanRequest>, results: SyncSender<PlanResult>) {
     let mut ws = Workspace::new();
     while let Ok(mut req) = requests.recv() {
         while let Ok(newer) = requests.try_recv() {
             req = newer;
         }
-        let plan = map.plan(req.start, req.goal, &mut ws, None).map(|p| p.waypoints);
+        let plan = req.map.plan(req.start, req.goal, &mut ws, None).map(|p| p.waypoints);
         if results.send(PlanResult { id: req.id, plan }).is_err() {
             return;
         }
@@ -169,6 +175,8 @@ impl Autonomy {
             path: Vec::new(),
             follower: FollowerState::new(),
             replan_requested: false,
+            map_refreshed: false,
+            localized: true,
             planner: None,
             plan_failure: None,
             estop: false,
@@ -224,14 +232,13 @@ impl Autonomy {
 
     /// Like [`Self::set_planning_map`], but plans on a thread of its own, so the caller's loop
     /// never waits for A*. The thread ends when the map is replaced or the stack is dropped.
-    pub fn set_planning_map_background(&mut self, map: PlanningMap) -> std::io::Result<()> {
-        let map = Arc::new(map);
+    pub fn set_planning_map_background(&mut self, map: impl Into<Arc<PlanningMap>>) -> std::io::Result<()> {
+        let map = map.into();
         let (req_tx, req_rx) = mpsc::sync_channel(4);
         let (res_tx, res_rx) = mpsc::sync_channel(4);
-        let thread_map = Arc::clone(&map);
         std::thread::Builder::new()
             .name("planner".into())
-            .spawn(move || planner_thread(thread_map, req_rx, res_tx))?;
+            .spawn(move || planner_thread(req_rx, res_tx))?;
         self.planner = Some(Planner::Background {
             map,
             requests: req_tx,
@@ -242,6 +249,22 @@ impl Autonomy {
         });
         self.path.clear();
         self.plan_failure = None;
+        Ok(())
+    }
+
+    /// A newer map of the same place (SLAM's growing map). Later plans use it; a goal being
+    /// driven to is planned again on it at the next frame, and the current path is followed
+    /// until the new one arrives (unlike a new goal or a stray, the old path is still good).
+    /// Without a planner yet, it starts one in the background.
+    pub fn refresh_planning_map(&mut self, map: Arc<PlanningMap>) -> std::io::Result<()> {
+        match &mut self.planner {
+            None => return self.set_planning_map_background(map),
+            Some(Planner::Background { map: current, .. }) => *current = map,
+            Some(Planner::Inline(current, _)) => **current = Arc::unwrap_or_clone(map),
+        }
+        // A goal that could not be reached may be reachable in the bigger map.
+        self.plan_failure = None;
+        self.map_refreshed = self.goal.is_some();
         Ok(())
     }
 
@@ -301,7 +324,8 @@ impl Autonomy {
             self.take_plan(plan);
         }
         let replan = std::mem::take(&mut self.replan_requested);
-        if !replan && (!self.path.is_empty() || self.plan_failure.is_some() || self.planning()) {
+        let refreshed = std::mem::take(&mut self.map_refreshed);
+        if !replan && !refreshed && (!self.path.is_empty() || self.plan_failure.is_some() || self.planning()) {
             return;
         }
         let (start, goal) = (pose.position(), goal.position());
@@ -311,6 +335,7 @@ impl Autonomy {
                 self.take_plan(plan);
             }
             Some(Planner::Background {
+                map,
                 requests,
                 pending,
                 next_id,
@@ -320,13 +345,17 @@ impl Autonomy {
                 *next_id += 1;
                 let req = PlanRequest {
                     id: *next_id,
+                    map: Arc::clone(map),
                     start,
                     goal,
                 };
                 match requests.try_send(req) {
                     Ok(()) => *pending = Some(*next_id),
                     // Full: the thread is busy with older requests; ask again next frame.
-                    Err(mpsc::TrySendError::Full(_)) => self.replan_requested = true,
+                    Err(mpsc::TrySendError::Full(_)) => {
+                        self.replan_requested |= replan;
+                        self.map_refreshed |= refreshed;
+                    }
                     Err(mpsc::TrySendError::Disconnected(_)) => {
                         *dead = Some("the planner thread stopped".into());
                     }
@@ -348,6 +377,12 @@ impl Autonomy {
     }
 
     /// A fault elsewhere (a task died, a sensor went quiet): the robot stops until cleared.
+    /// Whether the pose is good enough to drive to a goal on. While it is not, goals wait
+    /// (`Blocker::LocalizationLost`); the operator can still drive by hand.
+    pub fn set_localized(&mut self, localized: bool) {
+        self.localized = localized;
+    }
+
     pub fn set_fault(&mut self, fault: Option<String>) {
         self.fault = fault;
     }
@@ -491,6 +526,9 @@ impl Autonomy {
         let Some(goal) = self.goal else {
             return (VelocityCommand::STOP, Commander::Idle, Blocker::NoGoal);
         };
+        if !self.localized {
+            return (VelocityCommand::STOP, Commander::Idle, Blocker::LocalizationLost);
+        }
         if pose.distance_to(&goal) <= self.cfg.autonomy.goal_tolerance_m {
             self.goal = None;
             self.path.clear();
@@ -674,6 +712,79 @@ mod tests {
         }
         assert!(!bg.planning());
         assert_eq!(bg.path(), inline.path(), "the same planner on the same map");
+    }
+
+    /// Decides on `frame` until the background planner has answered (or 2 s pass).
+    fn until_planned(a: &mut Autonomy, frame: &DepthFrame, pose: Pose2, t: &mut f64) {
+        for _ in 0..1000 {
+            *t += 0.033;
+            a.decide_frame(frame, pose, VelocityCommand::STOP, *t);
+            if !a.planning() {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn a_refreshed_map_replans_the_goal_and_keeps_the_path_until_the_new_one_arrives() {
+        let start = Pose2::new(1.0, 1.0, 0.0);
+        let frame = depth_frame(0.0, 64, 48, 3.0);
+        // The wall closed all the way: no path.
+        let lim = MapLimits::new(120, 120, 0.05, 0.0, 0.0);
+        let mut closed = OccupancyGrid::new(lim, CellState::Free);
+        for col in 0..120 {
+            for row in 58..62 {
+                closed.set(Cell::new(col, row), CellState::Occupied);
+            }
+        }
+        let mut a = stack();
+        a.set_planning_map_background(PlanningMap::new(closed, &PlannerParams::default()))
+            .unwrap();
+        let mut t = 0.0;
+        a.decide_frame(&frame, start, VelocityCommand::STOP, t);
+        until_planned(&mut a, &frame, start, &mut t);
+        assert!(a.path().is_empty());
+        assert!(a.plan_failure().is_some());
+        // A newer map shows the opening: the same goal is planned again on it.
+        a.refresh_planning_map(Arc::new(room())).unwrap();
+        assert!(a.plan_failure().is_none());
+        until_planned(&mut a, &frame, start, &mut t);
+        let first = a.path().to_vec();
+        assert!(!first.is_empty(), "{:?}", a.plan_failure());
+        // Refreshing again keeps the path while the new plan is on its way.
+        a.refresh_planning_map(Arc::new(room())).unwrap();
+        t += 0.033;
+        a.decide_frame(&frame, start, VelocityCommand::STOP, t);
+        assert!(a.planning(), "a new plan was asked for");
+        assert_eq!(a.path(), &first[..], "the old path is followed meanwhile");
+        until_planned(&mut a, &frame, start, &mut t);
+        assert_eq!(a.path(), &first[..], "same map, same path");
+        // Without a goal, a refresh asks for nothing.
+        a.handle(&Command::CancelGoal, t);
+        a.refresh_planning_map(Arc::new(room())).unwrap();
+        a.decide_frame(&frame, start, VelocityCommand::STOP, t + 0.033);
+        assert!(!a.planning());
+    }
+
+    #[test]
+    fn an_unlocalized_pose_holds_the_goal_but_not_the_teleop() {
+        let mut a = stack();
+        let frame = depth_frame(0.0, 64, 48, 3.0);
+        let start = Pose2::new(1.0, 1.0, 0.0);
+        a.set_localized(false);
+        let d = a.decide_frame(&frame, start, VelocityCommand::STOP, 0.0);
+        assert_eq!(d.cmd, VelocityCommand::STOP);
+        assert_eq!(d.blocker, Blocker::LocalizationLost);
+        assert!(a.goal().is_some(), "the goal waits");
+        a.handle(&Command::Teleop(VelocityCommand::new(0.0, 0.5)), 0.05);
+        let d = a.decide_frame(&frame, start, VelocityCommand::STOP, 0.066);
+        assert_eq!(d.commander, Commander::Teleop);
+        assert!(d.cmd.angular_radps > 0.0);
+        a.set_localized(true);
+        let d = a.decide_frame(&frame, start, VelocityCommand::STOP, 2.0);
+        assert_ne!(d.blocker, Blocker::LocalizationLost);
+        assert!(d.cmd.linear_mps > 0.0 || d.cmd.angular_radps != 0.0, "{d:?}");
     }
 
     #[test]

@@ -29,43 +29,151 @@ use crate::app::rates::RateMeter;
 use crate::app::recorder::session::{Backpressure, RecordSink};
 use crate::app::recorder::tap::{PathPoses, StackTap};
 use crate::app::recorder::RecorderParams;
-use crate::app::run::RunArgs;
-use crate::app::telemetry::{Blocker, Command, DepthThumbnail, LogLevel, LogLine, SlamMode, Telemetry};
+use crate::app::run::{RunArgs, SlamChoice};
+use crate::app::slam_task::{SlamInput, SlamLink, SlamSnapshot, SlamStart, SlamWorker};
+use crate::app::telemetry::{Blocker, Command, DepthThumbnail, LogLevel, LogLine, Telemetry};
 use crate::app::worlds::{load_scenario_with_people, true_map};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::{DepthFrame, VelocityCommand};
+use crate::nav::geom::Pose2;
 use crate::nav::grid::OccupancyGrid;
 use crate::nav::planner::PlanningMap;
+use crate::nav::slam::extrapolate::PoseExtrapolator;
+use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
 
 pub fn run_console_on_sim(args: &RunArgs, cfg: Config) -> anyhow::Result<()> {
     let scenario = load_scenario_with_people(&cfg.sim.world, cfg.sim.seed, cfg.sim.people_count)
         .with_context(|| format!("loading world `{}`", cfg.sim.world))?;
-    // Until SLAM provides one, the console shows the world's true map, labelled as such.
-    let map = Arc::new(true_map(&scenario.world, &cfg.robot));
-    // The distance field and costs of a building map take a while: build them here, before the
-    // tasks start, not on the control loop.
-    let planning = PlanningMap::new((*map).clone(), &cfg.planner);
+    // The world's true map stands for a map saved on an earlier visit: by default the console
+    // localizes in it from the known start pose (`--slam mapping` maps from scratch instead).
+    let world_map = Arc::new(true_map(&scenario.world, &cfg.robot));
+    let known = KnownStart {
+        pose: scenario.start,
+        map: world_map,
+        origin: format!("the map of world `{}`", cfg.sim.world),
+    };
+    let slam = slam_start(args, Some(known))?;
     let sim = Simulator::new(&cfg, scenario).context("building the simulator")?;
+    let backend = ConsoleBackend {
+        label: "sim".into(),
+        world: cfg.sim.world.clone(),
+        has_truth: true,
+        task: Box::new(move |commands, out, shared| run_sim_backend(sim, commands, out, shared)),
+    };
+    run_console(args, cfg, backend, slam)
+}
+
+/// The robot side the console drives: a blocking function that runs the backend until
+/// `shared.shutdown` is set, publishing through [`BackendOutputs`].
+pub type BackendTask =
+    Box<dyn FnOnce(watch::Receiver<StampedCommand>, BackendOutputs, Arc<Shared>) -> anyhow::Result<()> + Send>;
+
+/// What the console runs on.
+pub struct ConsoleBackend {
+    /// `sim` or `robot`, shown in the status bar and recorded.
+    pub label: String,
+    /// The simulated world, or the hardware's description, for the recording's metadata.
+    pub world: String,
+    /// Whether the backend publishes ground truth (the simulator): only then are true poses
+    /// shown and recorded.
+    pub has_truth: bool,
+    pub task: BackendTask,
+}
+
+/// A map and a start pose known before SLAM starts (the simulator's world and start).
+pub struct KnownStart {
+    pub pose: Pose2,
+    pub map: Arc<OccupancyGrid>,
+    pub origin: String,
+}
+
+/// How SLAM starts in the console:
+/// - `--map FILE`: localization in that map, from the known start pose if there is one (the
+///   simulator), else global localization (the operator can give a pose estimate with `p`);
+/// - `--slam mapping`: mapping from scratch, from the known start pose or the origin;
+/// - otherwise: localization in the known map (the simulator's world), or mapping when there is
+///   none (the robot without `--map`).
+pub fn slam_start(args: &RunArgs, known: Option<KnownStart>) -> anyhow::Result<SlamStart> {
+    let from = known.as_ref().map(|k| k.pose);
+    let initial = from.map(|p| (p, KNOWN_START_SIGMA.0, KNOWN_START_SIGMA.1));
+    if let Some(path) = &args.map {
+        if args.slam == Some(SlamChoice::Mapping) {
+            anyhow::bail!(
+                "--map {} localizes in a saved map; leave out --slam mapping (switch live with y)",
+                path.display()
+            );
+        }
+        let loaded = crate::app::maps::load_map(path).with_context(|| format!("loading the map {}", path.display()))?;
+        return Ok(SlamStart::Localizing {
+            map: Arc::new(loaded.grid),
+            origin: path.display().to_string(),
+            initial,
+        });
+    }
+    match (args.slam, known) {
+        (Some(SlamChoice::Mapping), _) | (None, None) => Ok(SlamStart::Mapping {
+            from: from.unwrap_or(Pose2::IDENTITY),
+        }),
+        (_, Some(k)) => Ok(SlamStart::Localizing {
+            map: k.map,
+            origin: k.origin,
+            initial,
+        }),
+        (Some(SlamChoice::Localization), None) => {
+            anyhow::bail!("--slam localization needs a map to localize in: give it with --map FILE")
+        }
+    }
+}
+
+/// Spread of a known start pose (the simulator's), meters and radians.
+const KNOWN_START_SIGMA: (f64, f64) = (0.05, 0.03);
+
+/// The console on `backend` with SLAM started as `slam` (see [`slam_start`]).
+pub fn run_console(args: &RunArgs, cfg: Config, backend: ConsoleBackend, slam: SlamStart) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg).context("building the control stack")?;
-    // The world's true map stands for a saved map until localization runs in the loop.
-    // On its own thread: one A* must not hold up the next frame's decision.
-    autonomy.set_planning_map_background(planning)?;
     // MORP-IL is loaded here too (a file read), once; the operator switches to it live (`i`).
     let il_note = crate::app::run::install_il(&mut autonomy, &cfg, args.policy)?;
-    let stack = Stack { autonomy, il_note };
+    let (log_tx, log_rx) = mpsc::channel::<LogLine>(256);
+    // The likelihood field and the planning map of a building map take a while: build them
+    // here, before the tasks start, not on the control loop.
+    let (link, worker, slam_rx) = crate::app::slam_task::start(&cfg, &slam, None, Some(log_tx.clone()))?;
+    let stack = Stack {
+        autonomy,
+        il_note,
+        slam: SlamSide {
+            link,
+            rx: slam_rx,
+            initial: slam.initial_pose(),
+        },
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting tokio")?;
-    rt.block_on(console_main(args.clone(), cfg, sim, map, stack))
+    rt.block_on(console_main(
+        args.clone(),
+        cfg,
+        backend,
+        stack,
+        worker,
+        (log_tx, log_rx),
+    ))
 }
 
 /// The control stack, built before the tasks start, and what loading MORP-IL had to say.
 struct Stack {
     autonomy: Autonomy,
     il_note: Option<String>,
+    slam: SlamSide,
+}
+
+/// The control task's end of SLAM.
+struct SlamSide {
+    link: SlamLink,
+    rx: watch::Receiver<Arc<SlamSnapshot>>,
+    initial: Pose2,
 }
 
 /// Channels between the tasks, created once.
@@ -84,9 +192,10 @@ struct Wiring {
 async fn console_main(
     args: RunArgs,
     cfg: Config,
-    sim: Simulator,
-    map: Arc<OccupancyGrid>,
+    backend: ConsoleBackend,
     stack: Stack,
+    slam_worker: SlamWorker,
+    (log_tx, log_rx): (mpsc::Sender<LogLine>, mpsc::Receiver<LogLine>),
 ) -> anyhow::Result<()> {
     let shared = Arc::new(Shared::default());
     let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
@@ -96,15 +205,19 @@ async fn console_main(
     let (frame_tx, frame_rx) = watch::channel(None);
     let (sensor_tx, sensor_rx) = mpsc::channel(4096);
     let (truth_tx, truth_rx) = watch::channel(Arc::new(SimTruth::default()));
-    let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(Telemetry::empty("sim")));
+    let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(Telemetry::empty(&backend.label)));
     let (op_tx, op_rx) = mpsc::channel::<Command>(64);
     let (fault_tx, fault_rx) = watch::channel::<Option<String>>(None);
-    let (log_tx, log_rx) = mpsc::channel::<LogLine>(256);
 
     let backend_shared = shared.clone();
+    let ConsoleBackend {
+        label,
+        world,
+        has_truth,
+        task,
+    } = backend;
     let backend = tokio::task::spawn_blocking(move || {
-        run_sim_backend(
-            sim,
+        task(
             cmd_rx,
             BackendOutputs {
                 frames: frame_tx,
@@ -114,6 +227,7 @@ async fn console_main(
             backend_shared,
         )
     });
+    let slam = tokio::task::spawn_blocking(move || slam_worker.run());
     let wiring = Wiring {
         shared: shared.clone(),
         cmd_tx,
@@ -128,9 +242,11 @@ async fn console_main(
     let recording = Recording {
         params: args.record.params(&cfg.recorder),
         start: args.record.record,
-        world: cfg.sim.world.clone(),
+        world,
+        backend: label.clone(),
+        has_truth,
     };
-    let control = tokio::spawn(control_task(cfg.clone(), wiring, map, stack, recording));
+    let control = tokio::spawn(control_task(cfg.clone(), wiring, stack, recording));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
         config: cfg.console.clone(),
         color: crate::app::ui::theme::ColorMode::from_env(args.color),
@@ -142,12 +258,20 @@ async fn console_main(
     // Supervise: the UI ends the session; any other task ending first is a fault.
     tokio::pin!(backend);
     tokio::pin!(control);
+    tokio::pin!(slam);
     tokio::pin!(ui);
     let mut backend_done = false;
     let mut control_done = false;
+    let mut slam_done = false;
     let ui_result = loop {
         tokio::select! {
             r = &mut ui => break r,
+            r = &mut slam, if !slam_done => {
+                slam_done = true;
+                shared.estop.store(true, Ordering::SeqCst);
+                let why = describe_end("SLAM", r.map_err(anyhow::Error::from).and_then(|x| x));
+                let _ = fault_tx.send(Some(why));
+            }
             r = &mut backend, if !backend_done => {
                 backend_done = true;
                 shared.estop.store(true, Ordering::SeqCst);
@@ -188,6 +312,8 @@ struct Recording {
     /// Start at once (`--record`).
     start: bool,
     world: String,
+    backend: String,
+    has_truth: bool,
 }
 
 /// A running recording as the control task holds it.
@@ -222,7 +348,7 @@ fn start_recording(cfg: &Config, r: &Recording, w: &Wiring, rec: &mut Option<Act
     if rec.is_some() {
         return;
     }
-    match crate::app::run::start_recording(cfg, &r.params, "sim", &r.world, Backpressure::Drop) {
+    match crate::app::run::start_recording(cfg, &r.params, &r.backend, &r.world, Backpressure::Drop) {
         Ok(sink) => {
             let text = format!("recording to {}", sink.path().display());
             *rec = Some(Active {
@@ -268,23 +394,92 @@ fn stop_recording(w: &Wiring, rec: &mut Option<Active>, now_s: f64, why: Option<
     });
 }
 
+/// The navigation pose: SLAM's answers carried forward by wheel+gyro odometry, and the map
+/// SLAM publishes with the planning map built from it.
+struct PoseSource {
+    odom: WheelOdometry,
+    extrapolator: PoseExtrapolator,
+    /// The newest SLAM answer taken.
+    slam: Arc<SlamSnapshot>,
+    map_version: u64,
+    slam_rate: RateMeter,
+}
+
+impl PoseSource {
+    fn new(cfg: &Config, initial: Pose2, first: Arc<SlamSnapshot>) -> Self {
+        Self {
+            odom: WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone()),
+            extrapolator: PoseExtrapolator::new(initial),
+            slam: first,
+            map_version: 0,
+            slam_rate: RateMeter::new("SLAM", cfg.camera.rate_hz),
+        }
+    }
+
+    fn on_sensor(&mut self, msg: &SensorMsg) {
+        match msg {
+            SensorMsg::Imu(s) => self.odom.push_imu(s),
+            SensorMsg::Wheels(w) => {
+                // A rejected sample is skipped here as in SLAM (which logs it).
+                if let Ok(p) = self.odom.push_wheels(w) {
+                    self.extrapolator.push_odom(w.stamp_s, p);
+                }
+            }
+        }
+    }
+
+    /// Takes SLAM's newest answer; returns the new planning map when the map changed.
+    fn on_slam(&mut self, snap: Arc<SlamSnapshot>) -> Option<Arc<PlanningMap>> {
+        if snap.frames != self.slam.frames {
+            if let Some(t) = snap.stamp_s {
+                self.slam_rate.tick(t);
+            }
+        }
+        match snap.stamp_s {
+            Some(t) => self.extrapolator.correct(t, snap.map_from_base),
+            // Before any frame (start, an operator's pose): the pose as given, from now on.
+            None => {
+                let now = self.extrapolator.odom_at(f64::INFINITY).unwrap_or(Pose2::IDENTITY);
+                self.extrapolator = PoseExtrapolator::new(snap.map_from_base.compose(&now.inverse()));
+            }
+        }
+        let replanned = (snap.map_version != self.map_version)
+            .then(|| snap.planning.clone())
+            .flatten();
+        self.map_version = snap.map_version;
+        self.slam = snap;
+        replanned
+    }
+
+    fn pose(&self) -> Pose2 {
+        self.extrapolator.map_from_base()
+    }
+}
+
 /// MORP, the policy and the telemetry snapshot, on every frame.
-async fn control_task(
-    cfg: Config,
-    mut w: Wiring,
-    map: Arc<OccupancyGrid>,
-    stack: Stack,
-    recording: Recording,
-) -> anyhow::Result<()> {
-    let Stack { mut autonomy, il_note } = stack;
+async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recording) -> anyhow::Result<()> {
+    let Stack {
+        mut autonomy,
+        il_note,
+        slam: SlamSide {
+            link: mut slam,
+            rx: mut slam_rx,
+            initial,
+        },
+    } = stack;
     let mut camera_rate = RateMeter::new("camera", cfg.camera.rate_hz);
     let mut decision_rate = RateMeter::new("MORP+policy", cfg.camera.rate_hz);
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
     let mut last_publish_s = f64::NEG_INFINITY;
     let mut fault: Option<String> = None;
-    let backend_label = "sim".to_string();
     let mut rec: Option<Active> = None;
     let mut path_poses = PathPoses::default();
+    let mut pose = PoseSource::new(&cfg, initial, slam_rx.borrow_and_update().clone());
+    if let Some(p) = pose.on_slam(slam_rx.borrow().clone()) {
+        autonomy
+            .refresh_planning_map(p)
+            .context("starting the planner thread")?;
+    }
     if recording.start {
         start_recording(&cfg, &recording, &w, &mut rec, w.shared.clock_s());
     }
@@ -303,11 +498,15 @@ async fn control_task(
                     anyhow::bail!("the backend closed the frame channel");
                 }
                 let Some(frame) = w.frame_rx.borrow_and_update().clone() else { continue };
+                if !slam.offer_frame(&frame) {
+                    anyhow::bail!("the SLAM task is gone");
+                }
                 let truth = w.truth_rx.borrow().clone();
                 let now = frame.stamp_s;
                 camera_rate.tick(now);
-                // Navigation pose: ground truth until SLAM provides an estimate (labelled in the UI).
-                let decision = autonomy.decide_frame(&frame, truth.pose, VelocityCommand::STOP, now);
+                let here = pose.pose();
+                autonomy.set_localized(pose.slam.localized());
+                let decision = autonomy.decide_frame(&frame, here, VelocityCommand::STOP, now);
                 decision_rate.tick(now);
                 let _ = w.cmd_tx.send(StampedCommand { stamp_s: w.shared.clock_s(), cmd: decision.cmd });
                 let publish = now - last_publish_s >= 1.0 / 15.0;
@@ -316,8 +515,22 @@ async fn control_task(
                         last_publish_s = now;
                         ui_rate.tick(now);
                     }
-                    let rates = vec![camera_rate.snapshot(now), decision_rate.snapshot(now), ui_rate.snapshot(now)];
-                    let mut t = snapshot(&cfg, &autonomy, &decision, &frame, &truth, &map, rates, w.shared.battery_v(), fault.as_deref(), &backend_label);
+                    let rates = vec![
+                        camera_rate.snapshot(now),
+                        decision_rate.snapshot(now),
+                        pose.slam_rate.snapshot(now),
+                        ui_rate.snapshot(now),
+                    ];
+                    let view = View {
+                        pose: here,
+                        slam: &pose.slam,
+                        truth: recording.has_truth.then_some(&*truth),
+                        rates,
+                        battery_v: w.shared.battery_v(),
+                        fault: fault.as_deref(),
+                        backend: &recording.backend,
+                    };
+                    let mut t = snapshot(&cfg, &autonomy, &decision, &frame, view);
                     t.path = path_poses.poses(autonomy.path());
                     if let Some(a) = rec.as_mut() {
                         // The decided frame first, then the state: a rerun pairs them by time.
@@ -331,6 +544,15 @@ async fn control_task(
                     } else {
                         publish_ui(&w, t, &frame, &cfg);
                     }
+                }
+            }
+            changed = slam_rx.changed() => {
+                if changed.is_err() {
+                    anyhow::bail!("the SLAM task is gone");
+                }
+                let snap = slam_rx.borrow_and_update().clone();
+                if let Some(p) = pose.on_slam(snap) {
+                    autonomy.refresh_planning_map(p).context("starting the planner thread")?;
                 }
             }
             op = w.op_rx.recv() => {
@@ -349,6 +571,12 @@ async fn control_task(
                 match op {
                     Command::SetRecording(true) => start_recording(&cfg, &recording, &w, &mut rec, now),
                     Command::SetRecording(false) => stop_recording(&w, &mut rec, now, None),
+                    Command::SetSlamMode(m) => {
+                        slam.send(SlamInput::SetMode(m));
+                    }
+                    Command::SetInitialPose(p) => {
+                        slam.send(SlamInput::SetPose(p));
+                    }
                     Command::Quit => {
                         w.shared.estop.store(true, Ordering::SeqCst);
                         // Finish the file before the runtime goes away.
@@ -361,12 +589,15 @@ async fn control_task(
                 }
             }
             msg = w.sensor_rx.recv() => {
-                if let (Some(msg), Some(a)) = (msg, rec.as_mut()) {
-                    match msg {
-                        SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, &t),
-                        SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, &s),
+                let Some(msg) = msg else { continue };
+                pose.on_sensor(&msg);
+                if let Some(a) = rec.as_mut() {
+                    match &msg {
+                        SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, t),
+                        SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, s),
                     }
                 }
+                slam.send(SlamInput::Sensor(msg));
             }
             f = w.fault_rx.changed() => {
                 if f.is_ok() {
@@ -384,49 +615,60 @@ fn publish_ui(w: &Wiring, mut t: Telemetry, frame: &DepthFrame, cfg: &Config) {
     w.telemetry_tx.send_replace(Arc::new(t));
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What a telemetry snapshot shows besides the stack's own state.
+struct View<'a> {
+    /// The navigation pose (SLAM carried forward by odometry).
+    pose: Pose2,
+    slam: &'a SlamSnapshot,
+    /// Ground truth, from the simulator only.
+    truth: Option<&'a SimTruth>,
+    rates: Vec<crate::app::telemetry::TaskRate>,
+    battery_v: Option<f64>,
+    fault: Option<&'a str>,
+    backend: &'a str,
+}
+
 fn snapshot(
     cfg: &Config,
     autonomy: &Autonomy,
     decision: &crate::app::autonomy::Decision,
     frame: &DepthFrame,
-    truth: &SimTruth,
-    map: &Arc<OccupancyGrid>,
-    rates: Vec<crate::app::telemetry::TaskRate>,
-    battery_v: Option<f64>,
-    fault: Option<&str>,
-    backend: &str,
+    v: View<'_>,
 ) -> Telemetry {
-    let mut t = Telemetry::empty(backend);
+    let mut t = Telemetry::empty(v.backend);
     t.stamp_s = frame.stamp_s;
-    t.pose = truth.pose;
-    t.true_pose = Some(truth.pose);
+    t.pose = v.pose;
+    t.true_pose = v.truth.map(|tr| tr.pose);
     t.command = decision.cmd;
     t.commander = decision.commander;
     t.local_policy = autonomy.local_policy();
     t.estop = autonomy.estop();
-    t.slam_mode = SlamMode::Mapping;
-    t.localized = true;
-    t.battery_v = battery_v;
+    t.slam_mode = v.slam.mode;
+    t.localized = v.slam.localized();
+    t.battery_v = v.battery_v;
     t.battery_warn_v = cfg.sim.battery.warn_v;
     t.battery_full_v = cfg.sim.battery.full_v;
     t.battery_empty_v = cfg.sim.battery.empty_v;
-    t.blocker = match fault {
+    t.blocker = match v.fault {
         Some(f) => Blocker::Fault(f.to_string()),
-        None => match battery_v {
-            Some(v) if v < cfg.sim.battery.warn_v && decision.blocker == Blocker::None => Blocker::BatteryLow,
+        None => match v.battery_v {
+            Some(b) if b < cfg.sim.battery.warn_v && decision.blocker == Blocker::None => Blocker::BatteryLow,
             _ => decision.blocker.clone(),
         },
     };
     t.goal = autonomy.goal();
-    t.distance_remaining_m = autonomy.goal().map(|g| g.distance_to(&truth.pose));
+    t.distance_remaining_m = autonomy.goal().map(|g| g.distance_to(&v.pose));
     t.eta_s = t.distance_remaining_m.map(|d| d / cfg.robot.max_linear_mps.max(1e-3));
-    t.map = Some(map.clone());
-    t.map_revision = map.revision();
+    if let Some(map) = &v.slam.map {
+        t.map = Some(map.clone());
+        t.map_revision = v.slam.map_version;
+    }
     t.lanes = decision.lanes.clone();
     t.max_step_mm = autonomy.max_step_mm();
-    t.rates = rates;
-    t.people = truth.people.iter().map(|p| (p.x_m, p.y_m, p.radius_m)).collect();
+    t.rates = v.rates;
+    if let Some(tr) = v.truth {
+        t.people = tr.people.iter().map(|p| (p.x_m, p.y_m, p.radius_m)).collect();
+    }
     t.footprint_length_m = cfg.robot.footprint_length_m;
     t.footprint_width_m = cfg.robot.footprint_width_m;
     t

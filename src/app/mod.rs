@@ -33,6 +33,7 @@ pub mod recorder;
 pub mod replay;
 pub mod run;
 pub mod slam_sim;
+pub mod slam_task;
 pub mod telemetry;
 pub mod train;
 pub mod ui;

@@ -69,11 +69,26 @@ pub struct RunArgs {
     /// Robot backend: play this RealSense `.bag` recording instead of the live camera.
     #[arg(long, value_name = "FILE")]
     pub camera_bag: Option<std::path::PathBuf>,
+    /// Console: SLAM's mode at start. Default: localization when there is a map (`--map`, or
+    /// the simulated world's own, which stands for a map saved on an earlier visit), mapping
+    /// otherwise. The console switches live (`Y` / `y`).
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub slam: Option<SlamChoice>,
+    /// Console: a saved map to localize in (ROS map_server `.yaml`, or `.pgm`/`.png`).
+    #[arg(long, value_name = "FILE")]
+    pub map: Option<std::path::PathBuf>,
     /// Colours in the console (NO_COLOR is honoured in `auto`).
     #[arg(long, value_enum, default_value_t = crate::app::ui::theme::ColorChoice::Auto)]
     pub color: crate::app::ui::theme::ColorChoice,
     #[command(flatten)]
     pub record: RecordArgs,
+}
+
+/// SLAM's mode when the console starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SlamChoice {
+    Mapping,
+    Localization,
 }
 
 /// The local policy a run starts with.

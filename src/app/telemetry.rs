@@ -43,11 +43,8 @@ pub enum LocalPolicyKind {
     Il,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum SlamMode {
-    Mapping,
-    Localization,
-}
+/// SLAM's mode: the engine's own type, so the console, the recorder and SLAM cannot disagree.
+pub use crate::nav::slam::mode::SlamMode;
 
 /// The one-line answer to "why is it not moving?".
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -21,6 +21,7 @@
 
 pub mod carmen;
 pub mod export;
+pub mod extrapolate;
 pub mod g2o;
 pub mod loop_closure;
 pub mod matcher;

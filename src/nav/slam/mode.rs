@@ -39,7 +39,7 @@ use crate::nav::localize::{
 };
 
 /// What the engine is doing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SlamMode {
     Mapping,
@@ -106,6 +106,33 @@ impl SlamEngine {
             seed,
             base: None,
             pose: Pose2::IDENTITY,
+            inner: Inner::Mapping { slam: Box::new(slam) },
+        })
+    }
+
+    /// Mapping from scratch with the map frame placed so the robot starts at `map_from_base`
+    /// (a known start pose: the simulator's, or an operator's), instead of at the origin.
+    pub fn mapping_from(
+        map_from_base: Pose2,
+        slam_params: SlamParams,
+        localize_params: LocalizeParams,
+        wheels: WheelGeometry,
+        seed: u64,
+    ) -> Result<Self, LocalizeError> {
+        localize_params.validate()?;
+        let slam = SlamSystem::resume(
+            slam_params.clone(),
+            wheels,
+            start_session(map_from_base),
+            Some(map_from_base),
+        )?;
+        Ok(Self {
+            slam_params,
+            localize_params,
+            wheels,
+            seed,
+            base: None,
+            pose: map_from_base,
             inner: Inner::Mapping { slam: Box::new(slam) },
         })
     }
@@ -413,6 +440,46 @@ mod tests {
             let scan = cast(&grid, t, 180, std::f64::consts::TAU - 0.05, 6.0);
             engine.push_scan(k as f64 * 0.1, odom, scan).unwrap();
         }
+    }
+
+    #[test]
+    fn mapping_from_a_known_start_builds_the_map_in_the_world_frame() {
+        let truth = route();
+        let start = truth[0];
+        let mut e = SlamEngine::mapping_from(start, SlamParams::default(), loc_params(), wheels(), 3).unwrap();
+        assert_eq!(e.pose(), start);
+        let grid = room_map();
+        for (k, t) in truth[..120].iter().enumerate() {
+            // Odometry starts at its own origin; the engine places it at `start`.
+            let odom = start.between(t);
+            let scan = cast(&grid, t, 180, std::f64::consts::TAU - 0.05, 6.0);
+            let o = e.push_scan(k as f64 * 0.1, odom, scan).unwrap();
+            assert!(o.map_from_base.distance_to(t) < 0.1, "scan {k}: {o:?} vs {t:?}");
+        }
+        // The walls land where the room's walls are (world frame, not the start's).
+        let built = e.occupancy_grid().into_owned();
+        let (mut hits, mut total) = (0, 0);
+        for row in 0..built.height() {
+            for col in 0..built.width() {
+                let c = Cell::new(col, row);
+                if built.get(c) != Some(CellState::Occupied) {
+                    continue;
+                }
+                total += 1;
+                let w = built.limits().center_of(c);
+                let near = (-1..=1).any(|dy| {
+                    (-1..=1).any(|dx| {
+                        let p = nalgebra::Point2::new(w.x + dx as f64 * 0.05, w.y + dy as f64 * 0.05);
+                        grid.state_at(p) == Some(CellState::Occupied)
+                    })
+                });
+                hits += usize::from(near);
+            }
+        }
+        assert!(
+            total > 50 && hits * 10 >= total * 9,
+            "{hits} of {total} occupied cells on the room's walls"
+        );
     }
 
     #[test]
