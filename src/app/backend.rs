@@ -106,7 +106,19 @@ pub fn run_sim_backend(
             continue;
         }
         shared.clock_s_bits.store(sim.now_s().to_bits(), Ordering::Relaxed);
-        if let Some(frame) = sim.poll_frame()? {
+        // Truth with every frame, and before it: whoever reads the frame finds the truth of
+        // its moment (the overlays and the recorded true pose line up with the estimate).
+        let frame = sim.poll_frame()?;
+        if frame.is_some() || sim.now_s() >= truth_next_s {
+            truth_next_s = sim.now_s() + 0.05;
+            out.truth.send_replace(Arc::new(SimTruth {
+                stamp_s: sim.now_s(),
+                pose: sim.true_pose(),
+                people: sim.people().to_vec(),
+                contact: sim.first_contact().map(|(t, c)| format!("{c:?} at {t:.1} s")),
+            }));
+        }
+        if let Some(frame) = frame {
             shared.frames.fetch_add(1, Ordering::Relaxed);
             out.frames.send_replace(Some(Arc::new(frame)));
         }
@@ -124,15 +136,6 @@ pub fn run_sim_backend(
         }
         if let Some(b) = sim.poll_battery()? {
             shared.battery_v_bits.store(b.voltage_v.to_bits(), Ordering::Relaxed);
-        }
-        if sim.now_s() >= truth_next_s {
-            truth_next_s = sim.now_s() + 0.05;
-            out.truth.send_replace(Arc::new(SimTruth {
-                stamp_s: sim.now_s(),
-                pose: sim.true_pose(),
-                people: sim.people().to_vec(),
-                contact: sim.first_contact().map(|(t, c)| format!("{c:?} at {t:.1} s")),
-            }));
         }
     }
     sim.stop()?;

@@ -449,13 +449,84 @@ where
 /// `dpoom run --backend robot`: the wheels on `--port` (or `dynamixel.port`), the RealSense
 /// camera (or `--camera-bag FILE`), headless for `--duration-s`.
 pub fn run_robot(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
-    if !args.headless {
-        anyhow::bail!("the console does not run on the robot backend yet; use `dpoom run --backend robot --headless`");
-    }
-    if !(args.duration_s.is_finite() && args.duration_s > 0.0) {
+    if args.headless && !(args.duration_s.is_finite() && args.duration_s > 0.0) {
         anyhow::bail!("--duration-s {} must be a positive number of seconds", args.duration_s);
     }
     run_robot_with_camera(args, cfg)
+}
+
+/// The console's backend on the robot: [`run_robot_backend`] on the wheels and the camera. The
+/// camera's and the wheels' health reach the console through its log (`health_log`): a lost
+/// camera, its recovery, a drive fault.
+pub fn robot_console_backend<D, C>(
+    drive: D,
+    camera: C,
+    clock: WallClock,
+    camera_label: &str,
+    params: RobotBackendParams,
+    health_log: Option<mpsc::Sender<crate::app::telemetry::LogLine>>,
+) -> crate::app::console::ConsoleBackend
+where
+    D: DriveBase + Battery + Send + 'static,
+    C: DepthCamera + Imu + Send + 'static,
+{
+    crate::app::console::ConsoleBackend {
+        label: "robot".into(),
+        world: format!("robot, camera {camera_label}"),
+        has_truth: false,
+        task: Box::new(move |commands, out, shared| {
+            let (status_tx, mut status_rx) = watch::channel(RobotStatus::default());
+            let io = RobotIo {
+                commands,
+                out,
+                status: status_tx,
+            };
+            let reporter = health_log.map(|log| {
+                std::thread::Builder::new()
+                    .name("dpoom-health".into())
+                    .spawn(move || report_health(&mut status_rx, &log, clock))
+            });
+            let r = run_robot_backend(drive, camera, clock, io, shared, params);
+            if let Some(Ok(t)) = reporter {
+                let _ = t.join();
+            }
+            r.map(|_| ())
+        }),
+    }
+}
+
+/// Logs the camera's losses and recoveries as they happen, until the backend ends.
+fn report_health(
+    status: &mut watch::Receiver<RobotStatus>,
+    log: &mpsc::Sender<crate::app::telemetry::LogLine>,
+    clock: WallClock,
+) {
+    use crate::app::telemetry::{LogLevel, LogLine};
+    let mut seen = RobotStatus::default();
+    while status.has_changed().is_ok() {
+        if !status.has_changed().unwrap_or(false) {
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        }
+        let st = status.borrow_and_update().clone();
+        let line = |level, text| LogLine {
+            stamp_s: clock.now_s(),
+            level,
+            text,
+        };
+        if st.camera_dropouts > seen.camera_dropouts {
+            let why = st.camera_error.clone().unwrap_or_default();
+            let _ = log.try_send(line(LogLevel::Error, format!("camera lost, wheels held: {why}")));
+        }
+        if st.camera_recoveries > seen.camera_recoveries {
+            let _ = log.try_send(line(LogLevel::Info, "camera back".into()));
+        }
+        if st.drive_error.is_some() && seen.drive_error.is_none() {
+            let e = st.drive_error.clone().unwrap_or_default();
+            let _ = log.try_send(line(LogLevel::Error, format!("wheels: {e}")));
+        }
+        seen = st;
+    }
 }
 
 #[cfg(not(feature = "realsense"))]
@@ -490,6 +561,20 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
     let camera = open_camera(&cfg.camera, &rs, &source, Box::new(clock)).context("opening the camera")?;
     let drive = DynamixelDrive::open_serial(&dxl, &cfg.robot, Box::new(clock))
         .with_context(|| format!("bringing up the wheels on {}", dxl.port))?;
+    if !args.headless {
+        // No map known before SLAM starts: `--map FILE` localizes, otherwise SLAM maps.
+        let slam = crate::app::console::slam_start(args, None)?;
+        let (log_tx, log_rx) = mpsc::channel(256);
+        let backend = robot_console_backend(
+            drive,
+            camera,
+            clock,
+            &label,
+            RobotBackendParams::default(),
+            Some(log_tx.clone()),
+        );
+        return crate::app::console::run_console_with_log(args, cfg.clone(), backend, slam, (log_tx, log_rx));
+    }
     let shared = Arc::new(Shared::default());
     watch_ctrl_c(shared.clone());
     let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0));
@@ -669,6 +754,70 @@ mod tests {
             assert!(Instant::now() < deadline, "timed out waiting for: {what}");
             std::thread::sleep(Duration::from_millis(2));
         }
+    }
+
+    #[test]
+    fn the_console_backend_drives_the_wheels_and_logs_the_camera_going_and_coming_back() {
+        let clock = WallClock::new();
+        let (bus, _, drive) = emulated_wheel_drive(clock).unwrap();
+        let healthy = Arc::new(AtomicBool::new(true));
+        let camera = FakeCamera {
+            healthy: healthy.clone(),
+            clock,
+            last_frame_s: f64::NEG_INFINITY,
+        };
+        let (log_tx, mut log_rx) = mpsc::channel(16);
+        let params = RobotBackendParams {
+            drive_period_s: 0.005,
+            ..Default::default()
+        };
+        let backend = robot_console_backend(drive, camera, clock, "fake", params, Some(log_tx));
+        assert_eq!(backend.label, "robot");
+        assert!(!backend.has_truth, "no ground truth on the robot");
+        let shared = Arc::new(Shared::default());
+        let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
+            stamp_s: f64::NEG_INFINITY,
+            cmd: VelocityCommand::STOP,
+        });
+        let (frame_tx, frame_rx) = watch::channel(None);
+        let (sensor_tx, _sensor_rx) = mpsc::channel(4096);
+        let (truth_tx, _truth_rx) = watch::channel(Arc::new(Default::default()));
+        let out = BackendOutputs {
+            frames: frame_tx,
+            sensors: sensor_tx,
+            truth: truth_tx,
+        };
+        let task = backend.task;
+        let thread_shared = shared.clone();
+        let t = std::thread::spawn(move || task(cmd_rx, out, thread_shared));
+        eventually("a frame", || frame_rx.borrow().is_some());
+        let forward = VelocityCommand::new(0.1, 0.0);
+        eventually("the wheels turn on a fresh command", || {
+            cmd_tx.send_replace(StampedCommand {
+                stamp_s: clock.now_s(),
+                cmd: forward,
+            });
+            bus.lock().unwrap().motor(1).unwrap().goal_velocity() != 0
+        });
+        healthy.store(false, Ordering::SeqCst);
+        let mut lines = Vec::new();
+        eventually("the loss is logged", || {
+            while let Ok(l) = log_rx.try_recv() {
+                lines.push(l.text);
+            }
+            lines.iter().any(|l| l.starts_with("camera lost"))
+        });
+        healthy.store(true, Ordering::SeqCst);
+        eventually("the recovery is logged", || {
+            while let Ok(l) = log_rx.try_recv() {
+                lines.push(l.text);
+            }
+            lines.iter().any(|l| l == "camera back")
+        });
+        shared.shutdown.store(true, Ordering::SeqCst);
+        t.join().unwrap().unwrap();
+        let b = bus.lock().unwrap();
+        assert!(!b.motor(1).unwrap().torque_on(), "torque off at the end");
     }
 
     #[test]
@@ -865,7 +1014,7 @@ mod tests {
         let e = crate::app::run::run(&console, Config::default())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("--headless"), "{e}");
+        assert!(e.contains("--features realsense"), "the console says the same: {e}");
         let unknown = RunArgs {
             backend: "gazebo".into(),
             ..Default::default()

@@ -131,10 +131,21 @@ const KNOWN_START_SIGMA: (f64, f64) = (0.05, 0.03);
 
 /// The console on `backend` with SLAM started as `slam` (see [`slam_start`]).
 pub fn run_console(args: &RunArgs, cfg: Config, backend: ConsoleBackend, slam: SlamStart) -> anyhow::Result<()> {
+    run_console_with_log(args, cfg, backend, slam, mpsc::channel::<LogLine>(256))
+}
+
+/// [`run_console`] with the log channel made by the caller (a backend that logs its own
+/// events, like the robot's camera health, sends into the same pane).
+pub fn run_console_with_log(
+    args: &RunArgs,
+    cfg: Config,
+    backend: ConsoleBackend,
+    slam: SlamStart,
+    (log_tx, log_rx): (mpsc::Sender<LogLine>, mpsc::Receiver<LogLine>),
+) -> anyhow::Result<()> {
     let mut autonomy = Autonomy::new(&cfg).context("building the control stack")?;
     // MORP-IL is loaded here too (a file read), once; the operator switches to it live (`i`).
     let il_note = crate::app::run::install_il(&mut autonomy, &cfg, args.policy)?;
-    let (log_tx, log_rx) = mpsc::channel::<LogLine>(256);
     // The likelihood field and the planning map of a building map take a while: build them
     // here, before the tasks start, not on the control loop.
     let (link, worker, slam_rx) = crate::app::slam_task::start(&cfg, &slam, None, Some(log_tx.clone()))?;
@@ -456,6 +467,18 @@ impl PoseSource {
     }
 }
 
+/// One odometry or IMU sample: to the pose, the recording and SLAM, in that order.
+fn take_sensor(msg: SensorMsg, pose: &mut PoseSource, rec: &mut Option<Active>, slam: &SlamLink) {
+    pose.on_sensor(&msg);
+    if let Some(a) = rec.as_mut() {
+        match &msg {
+            SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, t),
+            SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, s),
+        }
+    }
+    slam.send(SlamInput::Sensor(msg));
+}
+
 /// MORP, the policy and the telemetry snapshot, on every frame.
 async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recording) -> anyhow::Result<()> {
     let Stack {
@@ -498,6 +521,12 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                     anyhow::bail!("the backend closed the frame channel");
                 }
                 let Some(frame) = w.frame_rx.borrow_and_update().clone() else { continue };
+                // Samples that came before this frame go first (`select!` takes ready branches
+                // in random order): SLAM then matches the frame with the odometry of its moment,
+                // which matters when turning (1.8 rad/s is 2 degrees in 20 ms).
+                while let Ok(msg) = w.sensor_rx.try_recv() {
+                    take_sensor(msg, &mut pose, &mut rec, &slam);
+                }
                 if !slam.offer_frame(&frame) {
                     anyhow::bail!("the SLAM task is gone");
                 }
@@ -589,15 +618,9 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                 }
             }
             msg = w.sensor_rx.recv() => {
-                let Some(msg) = msg else { continue };
-                pose.on_sensor(&msg);
-                if let Some(a) = rec.as_mut() {
-                    match &msg {
-                        SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, t),
-                        SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, s),
-                    }
+                if let Some(msg) = msg {
+                    take_sensor(msg, &mut pose, &mut rec, &slam);
                 }
-                slam.send(SlamInput::Sensor(msg));
             }
             f = w.fault_rx.changed() => {
                 if f.is_ok() {

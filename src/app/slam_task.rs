@@ -438,6 +438,14 @@ mod tests {
         drive(&mut sim, &mut link, &mut rx, VelocityCommand::new(0.2, 0.3), 60);
         let s = rx.borrow().clone();
         assert_eq!(s.frames, 60);
+        // Turning in place at full rate, as the follower does towards a new goal behind it.
+        for k in 0..60 {
+            drive(&mut sim, &mut link, &mut rx, VelocityCommand::new(0.0, 1.82), 1);
+            let s = rx.borrow().clone();
+            let err = s.map_from_base.distance_to(&sim.true_pose());
+            assert!(s.localized() && err < 0.1, "turn {k}: {:?} {err:.3} m off", s.localization);
+        }
+        let s = rx.borrow().clone();
         assert!(s.localized(), "{:?}", s.localization);
         let err = s.map_from_base.distance_to(&sim.true_pose());
         assert!(

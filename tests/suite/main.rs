@@ -4,12 +4,14 @@
 
 mod baselines_cli;
 mod config_fixtures;
+mod console_pty;
 mod dynamixel_pty;
 mod il_cli;
 mod mcap_python;
 mod morp_cli;
 mod orca_reference;
 mod plan_cli;
+mod pty;
 mod realsense_bag;
 mod replay_cli;
 mod run_cli;

@@ -284,49 +284,28 @@ fn rerun_refuses_a_recording_without_full_rate_depth() {
 /// result, the first with the bookmark and the operator actions. Skips without Python.
 #[test]
 fn console_records_toggles_and_bookmarks() {
-    let py = std::env::var("DPOOM_PYTHON").unwrap_or_else(|_| "python3".into());
-    if Command::new(&py)
-        .args(["-c", "import pty"])
-        .output()
-        .map(|o| !o.status.success())
-        .unwrap_or(true)
-    {
-        eprintln!("skipping: no {py} with the pty module");
-        return;
-    }
+    let Some(py) = crate::pty::python_with_pty() else { return };
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("replay_cli-console-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let driver = r#"
-import os, pty, sys, time, select, fcntl, termios, struct
-exe, logs = sys.argv[1], sys.argv[2]
-pid, fd = pty.fork()
-if pid == 0:
-    os.environ["TERM"] = "xterm-256color"
-    os.execv(exe, [exe, "run", "--world", "room", "--record", "--log-dir", logs])
-fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
-def pump(t):
-    end = time.time() + t
-    while time.time() < end:
-        r, _, _ = select.select([fd], [], [], 0.05)
-        if r:
-            try:
-                os.read(fd, 65536)
-            except OSError:
-                return
+    let driver = format!(
+        "{}{}",
+        crate::pty::PRELUDE,
+        r#"
 pump(3)
 for k in [b"B", b"d", b"o", b"o", b"r", b"\r"]:
-    os.write(fd, k); pump(0.1)
+    key(k)
 pump(0.5)
-os.write(fd, b"g"); pump(0.2); os.write(fd, b"\r"); pump(1)
+key(b"g"); pump(0.2); os.write(fd, b"\r"); pump(1)
 os.write(fd, b"r"); pump(1.5)
 os.write(fd, b"r"); pump(1.5)
 os.write(fd, b"\x03"); pump(2)
-_, status = os.waitpid(pid, 0)
-sys.exit(os.waitstatus_to_exitcode(status))
-"#;
+finish()
+"#
+    );
     let out = Command::new(&py)
-        .args(["-c", driver, env!("CARGO_BIN_EXE_dpoom")])
+        .args(["-c", &driver, env!("CARGO_BIN_EXE_dpoom")])
         .arg(&dir)
+        .args(["--world", "room"])
         .output()
         .unwrap();
     assert!(out.status.success(), "console exited with {:?}", out.status.code());

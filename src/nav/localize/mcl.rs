@@ -1065,7 +1065,7 @@ pub(crate) mod tests {
         };
         let odom = l.odom_pose();
         let mut started = None;
-        for k in 0..10 {
+        for k in 0..params().lost_after_scans + 5 {
             let o = l.push_scan(10.0 + 0.1 * k as f64, odom, &ring);
             if o.relocalization_started {
                 started = Some(k);

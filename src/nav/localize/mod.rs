@@ -124,7 +124,10 @@ pub struct LocalizeParams {
     /// A scan point within this of an obstacle (at the estimate) is an inlier, meters.
     pub inlier_distance_m: f64,
     /// Below this inlier share for `lost_after_scans` scans in a row, a tracking robot is
-    /// declared lost (kidnapped) and global localization restarts.
+    /// declared lost (kidnapped) and global localization restarts. 30 scans is a second at
+    /// 30 Hz: a person walking through the camera's view fills it with points the map does
+    /// not have for about that long, and 5 scans (the first choice) restarted global
+    /// localization in the console whenever the robot turned to face someone.
     pub lost_inlier_fraction: f64,
     pub lost_after_scans: usize,
     /// While not tracking, every this many seconds a branch-and-bound scan match around the
@@ -178,7 +181,7 @@ impl Default for LocalizeParams {
             lost_sigma_xy_m: 1.5,
             inlier_distance_m: 0.1,
             lost_inlier_fraction: 0.5,
-            lost_after_scans: 5,
+            lost_after_scans: 30,
             global_search_interval_s: 1.0,
             global_proposal_share: 0.1,
             global_search_window_m: 25.0,

@@ -1,0 +1,99 @@
+//! The console end to end: the real binary in a pseudo-terminal on the simulator, a goal typed
+//! on the keyboard, the e-stop key pressed on the way and released (Space, then `y` to confirm), and the recording of the
+//! session read back to see what the robot did. SLAM runs in the loop (localization in the
+//! world's map), so this also checks that the pose the robot drives on stays on the truth.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use dpoom::app::replay::Timeline;
+use dpoom::app::telemetry::Blocker;
+
+/// The room world's own goal (seed 1): `dpoom run --headless --world room` reaches it in about
+/// 15 s of simulated time.
+const GOAL: (f64, f64) = (5.45, 3.65);
+
+#[test]
+fn a_typed_goal_is_reached_and_the_e_stop_key_holds_the_robot_on_the_way() {
+    let Some(py) = crate::pty::python_with_pty() else { return };
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("console_pty-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let script = format!(
+        r#"
+pump(3)
+key(b"G")
+for c in b"{},{}":
+    key(bytes([c]))
+key(b"\r")
+pump(5)
+key(b" ")
+pump(2.5)
+key(b" ")
+key(b"y")
+pump(22)
+os.write(fd, b"\x03"); pump(2)
+finish()
+"#,
+        GOAL.0, GOAL.1
+    );
+    let driver = format!("{}{script}", crate::pty::PRELUDE);
+    let out = Command::new(&py)
+        .args(["-c", &driver, env!("CARGO_BIN_EXE_dpoom")])
+        .arg(&dir)
+        .args(["--world", "room", "--seed", "1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "console exited with {:?}", out.status.code());
+    let files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let tl = Timeline::load(&files[0], false).unwrap();
+    let states = &tl.states;
+    assert!(states.len() > 300, "{} states", states.len());
+    let truth = |i: usize| states[i].true_pose.expect("the simulator records the true pose");
+
+    // The goal arrived as typed.
+    let with_goal = states.iter().position(|s| s.goal.is_some()).expect("a goal was set");
+    let g = states[with_goal].goal.unwrap();
+    assert!((g.x_m - GOAL.0).abs() < 1e-9 && (g.y_m - GOAL.1).abs() < 1e-9, "{g:?}");
+
+    // The e-stop: engaged once and released once, after the robot had set off.
+    let on = states.iter().position(|s| s.estop).expect("the e-stop was engaged");
+    let off = on + states[on..].iter().position(|s| !s.estop).expect("and released");
+    let moved = truth(with_goal).distance_to(&truth(on));
+    assert!(moved > 0.3, "the robot drove {moved:.2} m before the e-stop");
+    let (t_on, t_off) = (states[on].stamp_s, states[off].stamp_s);
+    // 2.5 s of wall time; simulated time runs slower when the machine is loaded.
+    assert!(t_off - t_on > 1.0, "held for {:.2} s", t_off - t_on);
+    for s in &states[on..off] {
+        assert_eq!(s.command.linear_mps, 0.0, "a command under the e-stop at {:.2}", s.stamp_s);
+        assert_eq!(s.command.angular_radps, 0.0);
+        assert_eq!(s.blocker, Blocker::EStop);
+    }
+    // Stopped within its braking distance, then held still.
+    let settled = on + states[on..off].iter().position(|s| s.stamp_s >= t_on + 0.5).unwrap();
+    let drift = truth(settled).distance_to(&truth(off - 1));
+    assert!(drift < 0.005, "moved {drift:.3} m while held");
+    let braking = truth(on).distance_to(&truth(settled));
+    assert!(braking < 0.1, "took {braking:.3} m to stop");
+
+    // Released, it carries on and reaches the goal.
+    let reached = states[off..]
+        .iter()
+        .position(|s| s.blocker == Blocker::GoalReached)
+        .map(|i| off + i)
+        .expect("the goal was reached after the release");
+    let end = truth(reached);
+    assert!(
+        (end.x_m - GOAL.0).hypot(end.y_m - GOAL.1) < 0.6,
+        "reached at {end:?}"
+    );
+    assert!(states[reached + 1..].iter().all(|s| s.goal.is_none()));
+
+    // SLAM (localization in the world's map) kept the navigation pose on the truth.
+    let worst = (0..states.len())
+        .map(|i| states[i].pose.distance_to(&truth(i)))
+        .fold(0.0, f64::max);
+    assert!(worst < 0.25, "the pose estimate was up to {worst:.2} m off the truth");
+    assert!(states.iter().all(|s| s.localized));
+    let _ = std::fs::remove_dir_all(&dir);
+}
