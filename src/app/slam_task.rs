@@ -443,7 +443,11 @@ mod tests {
             drive(&mut sim, &mut link, &mut rx, VelocityCommand::new(0.0, 1.82), 1);
             let s = rx.borrow().clone();
             let err = s.map_from_base.distance_to(&sim.true_pose());
-            assert!(s.localized() && err < 0.1, "turn {k}: {:?} {err:.3} m off", s.localization);
+            assert!(
+                s.localized() && err < 0.1,
+                "turn {k}: {:?} {err:.3} m off",
+                s.localization
+            );
         }
         let s = rx.borrow().clone();
         assert!(s.localized(), "{:?}", s.localization);

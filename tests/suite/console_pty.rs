@@ -15,7 +15,9 @@ const GOAL: (f64, f64) = (5.45, 3.65);
 
 #[test]
 fn a_typed_goal_is_reached_and_the_e_stop_key_holds_the_robot_on_the_way() {
-    let Some(py) = crate::pty::python_with_pty() else { return };
+    let Some(py) = crate::pty::python_with_pty() else {
+        return;
+    };
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("console_pty-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let script = format!(
@@ -65,7 +67,11 @@ finish()
     // 2.5 s of wall time; simulated time runs slower when the machine is loaded.
     assert!(t_off - t_on > 1.0, "held for {:.2} s", t_off - t_on);
     for s in &states[on..off] {
-        assert_eq!(s.command.linear_mps, 0.0, "a command under the e-stop at {:.2}", s.stamp_s);
+        assert_eq!(
+            s.command.linear_mps, 0.0,
+            "a command under the e-stop at {:.2}",
+            s.stamp_s
+        );
         assert_eq!(s.command.angular_radps, 0.0);
         assert_eq!(s.blocker, Blocker::EStop);
     }
@@ -83,10 +89,7 @@ finish()
         .map(|i| off + i)
         .expect("the goal was reached after the release");
     let end = truth(reached);
-    assert!(
-        (end.x_m - GOAL.0).hypot(end.y_m - GOAL.1) < 0.6,
-        "reached at {end:?}"
-    );
+    assert!((end.x_m - GOAL.0).hypot(end.y_m - GOAL.1) < 0.6, "reached at {end:?}");
     assert!(states[reached + 1..].iter().all(|s| s.goal.is_none()));
 
     // SLAM (localization in the world's map) kept the navigation pose on the truth.

@@ -277,3 +277,61 @@ fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_en
     let b = bus.lock().unwrap();
     assert!(!b.motor(1).unwrap().torque_on() && b.motor(1).unwrap().goal_velocity() == 0);
 }
+
+/// The console on the robot backend, end to end: the real binary in a pseudo-terminal, the wheels
+/// on the XM430 emulator's pty (opened by path like a U2D2 adapter), the camera playing the
+/// recording. SLAM maps from scratch (no map given); the session is recorded and read back.
+#[test]
+fn the_console_runs_on_the_robot_backend_and_leaves_the_torque_off() {
+    use dpoom::app::replay::Timeline;
+    use dpoom::app::telemetry::SlamMode;
+    use dpoom::hw::dynamixel::emulator::{PtyEmulator, Xm430Bus};
+
+    let Some(path) = bag() else { return };
+    let Some(py) = crate::pty::python_with_pty() else {
+        return;
+    };
+    let (emu, _slave) = PtyEmulator::spawn(Xm430Bus::wheel_pair()).unwrap();
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("robot-console-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // The recording runs out after a second (the camera is lost, the wheels are held); then
+    // Ctrl-C.
+    let driver = format!(
+        "{}{}",
+        crate::pty::PRELUDE,
+        "pump(3)\nos.write(fd, b\"\\x03\"); pump(2)\nfinish()\n"
+    );
+    let out = std::process::Command::new(&py)
+        .args(["-c", &driver, env!("CARGO_BIN_EXE_dpoom")])
+        .arg(&dir)
+        .args(["--backend", "robot", "--port", emu.slave_path(), "--camera-bag"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "console exited with {:?}", out.status.code());
+    let files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let tl = Timeline::load(&files[0], false).unwrap();
+    assert_eq!(
+        tl.meta.get("backend").map(String::as_str),
+        Some("robot"),
+        "{:?}",
+        tl.meta
+    );
+    assert!(
+        tl.states.len() >= 5,
+        "decided on the recording's frames: {}",
+        tl.states.len()
+    );
+    assert!(
+        tl.states.iter().all(|s| s.true_pose.is_none()),
+        "no ground truth on a robot"
+    );
+    assert!(tl.states.iter().all(|s| s.slam_mode == SlamMode::Mapping));
+    let bus = emu.bus();
+    for id in [1, 2] {
+        let m = bus.motor(id).unwrap();
+        assert!(!m.torque_on() && m.goal_velocity() == 0, "motor {id} left running");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

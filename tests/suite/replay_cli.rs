@@ -284,7 +284,9 @@ fn rerun_refuses_a_recording_without_full_rate_depth() {
 /// result, the first with the bookmark and the operator actions. Skips without Python.
 #[test]
 fn console_records_toggles_and_bookmarks() {
-    let Some(py) = crate::pty::python_with_pty() else { return };
+    let Some(py) = crate::pty::python_with_pty() else {
+        return;
+    };
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("replay_cli-console-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let driver = format!(
