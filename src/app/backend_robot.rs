@@ -869,7 +869,8 @@ mod tests {
         eventually("the wheels turn on fresh commands", moving);
         assert!(goal(1) > 0 && goal(2) < 0, "forward on mirrored motors");
         assert!(frame_rx.borrow().is_some(), "frames are published");
-        assert!(status_rx.borrow().camera_ok);
+        // The status is published at the end of the cycle that moved the wheels.
+        eventually("the camera is reported healthy", || status_rx.borrow().camera_ok);
 
         healthy.store(false, Ordering::SeqCst);
         eventually("a lost camera stops the wheels", || goal(1) == 0 && goal(2) == 0);
@@ -889,7 +890,7 @@ mod tests {
 
         healthy.store(true, Ordering::SeqCst);
         eventually("the wheels turn again once frames are back", moving);
-        assert_eq!(status_rx.borrow().camera_recoveries, 1);
+        eventually("the recovery is counted", || status_rx.borrow().camera_recoveries == 1);
 
         // No new command: the 200 ms watchdog stops the wheels.
         commanding.store(false, Ordering::SeqCst);
