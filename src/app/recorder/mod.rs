@@ -7,6 +7,11 @@
 //!   thing each; [`Recorder::finish`] writes the summary and footer.
 //! - [`RecordMsg`] and [`run_recorder`]: the blocking loop the app runs on its own thread, fed by a
 //!   bounded channel, so the control loop only pays for a channel send.
+//! - [`Record`] and [`RecordOutput`]: every message the recorder builds is one (topic, log time,
+//!   JSON bytes) record; the MCAP file and any extra outputs ([`Recorder::with_output`], e.g. the
+//!   live Foxglove stream in [`crate::app::foxglove_ws`]) consume the same records, so a live
+//!   viewer sees exactly the bytes that are written. [`Recorder::without_file`] builds the
+//!   messages for extra outputs only (streaming without `--record`).
 //! - [`read`]: a streaming reader that tolerates unfinished files, [`read::recover`] and
 //!   [`read::info`] (behind `dpoom log recover|info`).
 //! - [`session`]: the running stack's side: [`session::RecordSink`] (the recorder thread behind
@@ -312,11 +317,31 @@ pub struct RecorderStats {
     pub flushes: u64,
 }
 
-/// One open session file.
+/// One message as the recorder built it: what the MCAP writer and every [`RecordOutput`] receive.
+/// The channel's schema is [`schema::schema_text`] of the topic.
+#[derive(Debug, Clone, Copy)]
+pub struct Record<'a> {
+    pub topic: Topic,
+    /// Robot/sim clock, nanoseconds (also the MCAP log and publish time).
+    pub log_time_ns: u64,
+    /// The message, JSON-encoded against the topic's schema.
+    pub json: &'a [u8],
+}
+
+/// A consumer of records besides the session file. Runs on the recorder's thread after each
+/// message is built, so it must not block: a live stream queues or drops, it never waits.
+pub trait RecordOutput: Send {
+    fn put(&mut self, record: &Record<'_>);
+}
+
+/// One session: the message builder, its file (if any) and its extra outputs.
 pub struct Recorder {
+    /// The session file; empty when there is none ([`Recorder::without_file`]).
     path: PathBuf,
     params: RecorderParams,
+    /// `None` when the recorder has no file.
     writer: Option<mcap::Writer<SyncFile>>,
+    outputs: Vec<Box<dyn RecordOutput>>,
     channels: [Option<u16>; Topic::ALL.len()],
     sequence: u32,
     buf: Vec<u8>,
@@ -412,10 +437,27 @@ impl Recorder {
         writer
             .flush()
             .map_err(|source| RecorderError::Mcap { path: p, source })?;
-        Ok(Self {
+        Ok(Self::with_parts(path, Some(writer), params))
+    }
+
+    /// A recorder without a file: it builds the same messages with the same throttles and hands
+    /// them to the outputs added with [`Self::with_output`] only.
+    pub fn without_file(params: &RecorderParams) -> Self {
+        Self::with_parts(PathBuf::new(), None, params)
+    }
+
+    /// Adds an output that receives every record after the file does.
+    pub fn with_output(mut self, output: Box<dyn RecordOutput>) -> Self {
+        self.outputs.push(output);
+        self
+    }
+
+    fn with_parts(path: PathBuf, writer: Option<mcap::Writer<SyncFile>>, params: &RecorderParams) -> Self {
+        Self {
             path,
             params: params.clone(),
-            writer: Some(writer),
+            writer,
+            outputs: Vec::new(),
             channels: [None; Topic::ALL.len()],
             sequence: 0,
             buf: Vec::with_capacity(16 * 1024),
@@ -431,11 +473,21 @@ impl Recorder {
             last_depth_s: None,
             map_written: None,
             map_pending: None,
-        })
+        }
     }
 
+    /// The session file (empty without one).
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// What errors name: the file, or the outputs when there is none.
+    fn label(&self) -> String {
+        if self.writer.is_some() {
+            self.path.display().to_string()
+        } else {
+            "(no file; live outputs only)".into()
+        }
     }
 
     pub fn stats(&self) -> &RecorderStats {
@@ -453,7 +505,7 @@ impl Recorder {
         convert::stamp_to_ns(stamp_s).map_err(|source| {
             self.stats.rejected += 1;
             let e = RecorderError::Stamp {
-                path: self.path.display().to_string(),
+                path: self.label(),
                 what,
                 source,
             };
@@ -471,14 +523,9 @@ impl Recorder {
             .writer
             .as_mut()
             .ok_or(RecorderError::Finished { path: path.clone() })?;
-        let schema = schema::schema_json(topic.schema_name()).unwrap_or(Value::Null);
-        let schema_bytes = serde_json::to_vec(&schema).map_err(|source| RecorderError::Json {
-            path: path.clone(),
-            what: "a schema",
-            source,
-        })?;
+        let schema = schema::schema_text(topic);
         let sid = writer
-            .add_schema(topic.schema_name(), schema::SCHEMA_ENCODING, &schema_bytes)
+            .add_schema(topic.schema_name(), schema::SCHEMA_ENCODING, schema.as_bytes())
             .map_err(|source| RecorderError::Mcap {
                 path: path.clone(),
                 source,
@@ -490,26 +537,37 @@ impl Recorder {
         Ok(cid)
     }
 
-    /// Serializes `msg` and writes it on `topic` at `log_time_ns`.
+    /// Serializes `msg` once into the [`Record`] on `topic` at `log_time_ns`, writes it to the
+    /// file and hands the same bytes to every output.
     fn put<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<(), RecorderError> {
-        let channel_id = self.channel(topic)?;
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, msg).map_err(|source| RecorderError::Json {
-            path: self.path.display().to_string(),
+            path: self.label(),
             what: topic.schema_name(),
             source,
         })?;
-        self.sequence = self.sequence.wrapping_add(1);
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.sequence,
-            log_time: log_time_ns,
-            publish_time: log_time_ns,
+        if self.writer.is_some() {
+            let channel_id = self.channel(topic)?;
+            self.sequence = self.sequence.wrapping_add(1);
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                sequence: self.sequence,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            };
+            let path = self.path.display().to_string();
+            let writer = self.writer.as_mut().ok_or(RecorderError::Finished { path })?;
+            if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
+                return Err(self.mcap_err(e));
+            }
+        }
+        let record = Record {
+            topic,
+            log_time_ns,
+            json: &self.buf,
         };
-        let path = self.path.display().to_string();
-        let writer = self.writer.as_mut().ok_or(RecorderError::Finished { path })?;
-        if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
-            return Err(self.mcap_err(e));
+        for o in &mut self.outputs {
+            o.put(&record);
         }
         self.stats.messages += 1;
         Ok(())
@@ -528,8 +586,10 @@ impl Recorder {
     /// Closes the open chunk and flushes the file (a rate-limited map stays pending: flushes
     /// follow wall time, and the map's rate limit is on the robot clock).
     pub fn flush(&mut self) -> Result<(), RecorderError> {
-        let path = self.path.display().to_string();
-        let writer = self.writer.as_mut().ok_or(RecorderError::Finished { path })?;
+        let Some(writer) = self.writer.as_mut() else {
+            // Nothing buffered: outputs take records as they are built.
+            return Ok(());
+        };
         writer.flush().map_err(|e| RecorderError::Mcap {
             path: self.path.display().to_string(),
             source: e,
@@ -858,10 +918,9 @@ impl Recorder {
     pub fn finish(mut self) -> Result<RecorderStats, RecorderError> {
         self.write_pending_map(true)?;
         let path = self.path.display().to_string();
-        let mut writer = self
-            .writer
-            .take()
-            .ok_or(RecorderError::Finished { path: path.clone() })?;
+        let Some(mut writer) = self.writer.take() else {
+            return Ok(self.stats);
+        };
         writer.finish().map_err(|source| RecorderError::Mcap {
             path: path.clone(),
             source,
@@ -982,4 +1041,4 @@ pub fn run_recorder(rx: Receiver<RecordMsg>, mut recorder: Recorder) -> Result<R
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -8,7 +8,8 @@
 //! lists (Foxglove's own omit them) so that an independent validator can check that every message
 //! carries every field the recorder promises. dpoom's own messages get `dpoom.*` schemas.
 //!
-//! Entry points: [`Topic`] (name, schema name, [`Topic::ALL`]) and [`schema_json`].
+//! Entry points: [`Topic`] (name, schema name, [`Topic::ALL`]), [`schema_json`] and
+//! [`schema_text`] (the exact schema bytes every consumer of a channel declares).
 
 use serde_json::{json, Value};
 
@@ -142,6 +143,12 @@ impl Topic {
     pub fn from_name(name: &str) -> Option<Topic> {
         Topic::ALL.into_iter().find(|t| t.name() == name)
     }
+}
+
+/// The schema of `topic`'s channel as it is declared: compact JSON, identical for the MCAP file
+/// and the live stream.
+pub fn schema_text(topic: Topic) -> String {
+    schema_json(topic.schema_name()).unwrap_or(Value::Null).to_string()
 }
 
 fn time() -> Value {

@@ -4,6 +4,8 @@
 //! - [`RecordSink::start`] opens the file (metadata written), spawns the recorder thread
 //!   ([`super::run_recorder`]) and returns the sending end; [`RecordSink::send`] queues one
 //!   [`RecordMsg`]; [`RecordSink::stop`] finishes the file and reports.
+//!   [`RecordSink::start_with`] also feeds extra [`RecordOutput`]s (the live Foxglove stream),
+//!   with or without a file.
 //! - [`session_meta`]: the [`SessionMeta`] of a run (config, version, git revision, world).
 //! - [`DepthGate`]: decides before copying a frame whether the recorder would keep it.
 //!
@@ -23,7 +25,9 @@ use std::thread::JoinHandle;
 
 use serde::Serialize;
 
-use super::{run_recorder, RecordMsg, Recorder, RecorderError, RecorderParams, RecorderStats, SessionMeta};
+use super::{
+    run_recorder, RecordMsg, RecordOutput, Recorder, RecorderError, RecorderParams, RecorderStats, SessionMeta,
+};
 use crate::config::Config;
 
 /// Messages the queue holds. At 30 Hz the control loop sends ~6 messages a frame, so this is
@@ -80,7 +84,25 @@ impl RecordSink {
         params: &RecorderParams,
         policy: Backpressure,
     ) -> Result<Self, RecorderError> {
-        let recorder = Recorder::create(dir, meta, params)?;
+        Self::start_with(Some((dir, meta)), Vec::new(), params, policy)
+    }
+
+    /// Starts a recorder thread that writes the session file in `file.0` when `file` is given
+    /// and hands every record to `outputs` (see [`Recorder::with_output`]). With no file the
+    /// sink's [`Self::path`] is empty and its reports name no file.
+    pub fn start_with(
+        file: Option<(&Path, &SessionMeta)>,
+        outputs: Vec<Box<dyn RecordOutput>>,
+        params: &RecorderParams,
+        policy: Backpressure,
+    ) -> Result<Self, RecorderError> {
+        let mut recorder = match file {
+            Some((dir, meta)) => Recorder::create(dir, meta, params)?,
+            None => Recorder::without_file(params),
+        };
+        for o in outputs {
+            recorder = recorder.with_output(o);
+        }
         let path = recorder.path().to_path_buf();
         let (tx, rx) = sync_channel(QUEUE_CAPACITY);
         let closed = Arc::new(AtomicBool::new(false));
@@ -99,7 +121,7 @@ impl RecordSink {
                 r
             })
             .map_err(|source| RecorderError::CreateFile {
-                path: path.display().to_string(),
+                path: format!("{} (recorder thread)", path.display()),
                 source,
             })?;
         Ok(Self {
@@ -117,8 +139,11 @@ impl RecordSink {
         &self.path
     }
 
-    /// The file name, for the status bar.
+    /// The file name, for the status bar ("no file" for a sink without one).
     pub fn file_name(&self) -> String {
+        if self.path.as_os_str().is_empty() {
+            return "no file".into();
+        }
         self.path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())

@@ -37,7 +37,7 @@ fn session(dir: &Path) -> (PathBuf, Vec<Pose2>) {
 
 /// Checks a decoded message against the `required` keys and basic types of its schema,
 /// recursively (the Python cross-check does this with a full validator).
-fn check_against(schema: &Value, v: &Value, at: &str) {
+pub(crate) fn check_against(schema: &Value, v: &Value, at: &str) {
     if let Some(one_of) = schema.get("oneOf").and_then(|o| o.as_array()) {
         assert!(
             one_of.iter().any(|s| s.get("type").is_none_or(|t| type_ok(t, v))),
