@@ -25,6 +25,7 @@ pub mod cmd_replay;
 pub mod cmd_slam;
 pub mod console;
 pub mod episode;
+pub mod foxglove_ws;
 pub mod il_original;
 pub mod localize_sim;
 pub mod maps;
