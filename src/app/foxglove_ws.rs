@@ -9,6 +9,8 @@
 //!   [`RecordOutput`] to give a recorder ([`crate::app::recorder::Recorder::with_output`], or
 //!   [`crate::app::recorder::session::RecordSink::start_with`] with or without a file);
 //!   [`FoxgloveServer::shutdown`] closes every connection and reports [`LiveStats`].
+//! - [`LiveStream`]: a server plus its own file-less recorder thread, for a run whose recording
+//!   starts and stops independently (the console's `r` key); [`FoxgloveArgs`] is the flag.
 //!
 //! What a client sees: on connect a `serverInfo` (the session metadata as `metadata`, the `time`
 //! capability when [`FoxgloveParams::send_time`]) and one `advertise` of every channel in
@@ -49,7 +51,8 @@ use tokio_tungstenite::tungstenite::protocol::CloseFrame;
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::app::recorder::schema::{self, Topic};
-use crate::app::recorder::{Record, RecordOutput, SessionMeta};
+use crate::app::recorder::session::{Backpressure, RecordSink, RecordingReport};
+use crate::app::recorder::{Record, RecordOutput, RecorderError, RecorderParams, SessionMeta};
 use crate::config::{check_count, ConfigError};
 
 /// The WebSocket subprotocol of Foxglove's protocol v1.
@@ -74,6 +77,18 @@ pub enum LiveError {
     Bind { addr: SocketAddr, source: std::io::Error },
     #[error("cannot start the Foxglove server on {addr}: {source}")]
     Start { addr: SocketAddr, source: std::io::Error },
+    #[error("cannot start the Foxglove stream's recorder: {0}")]
+    Recorder(#[from] RecorderError),
+}
+
+/// `dpoom run --foxglove ADDR` (flatten into the run's arguments).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct FoxgloveArgs {
+    /// Stream the recording's channels live to the Foxglove app (WebSocket) on ADDR: PORT
+    /// (loopback), IP:PORT or [IPv6]:PORT. Off by default. From a laptop:
+    /// `ssh -L 8765:127.0.0.1:8765 robot`, then Foxglove "Open connection" ws://localhost:8765.
+    #[arg(long, value_name = "ADDR", value_parser = parse_addr_arg)]
+    pub foxglove: Option<SocketAddr>,
 }
 
 /// Tunable parameters of the live stream.
@@ -359,12 +374,18 @@ struct ClientSlot {
     counters: Arc<ClientCounters>,
 }
 
+/// The last message of a channel: log time and payload.
+type Latest = Option<(u64, Arc<[u8]>)>;
+
 /// What the recorder thread and the connection tasks share.
 struct Hub {
     params: FoxgloveParams,
     clients: Mutex<Vec<ClientSlot>>,
+    /// Subscriptions per channel over all clients (kept with `clients`, read without its lock
+    /// by [`RecordOutput::wants`] on every message).
+    subscribers: [AtomicUsize; Topic::ALL.len()],
     /// The last message of each latched channel: log time and payload.
-    latched: Mutex<[Option<(u64, Arc<[u8]>)>; Topic::ALL.len()]>,
+    latched: Mutex<[Latest; Topic::ALL.len()]>,
     /// Newest log time sent as a `time` frame.
     clock_ns: AtomicU64,
     next_client: AtomicU64,
@@ -398,6 +419,18 @@ impl Hub {
         false
     }
 
+    /// Sends `log_time_ns` as a `time` frame to every client when it is the newest yet.
+    fn tick(&self, clients: &[ClientSlot], log_time_ns: u64) {
+        if !self.params.send_time || clients.is_empty() {
+            return;
+        }
+        if self.clock_ns.fetch_max(log_time_ns, Ordering::SeqCst) < log_time_ns {
+            for c in clients {
+                self.offer(c, Outgoing::Time(log_time_ns));
+            }
+        }
+    }
+
     /// Hands one record to every client subscribed to its channel; never waits.
     fn publish(&self, r: &Record<'_>) {
         let i = r.topic.index();
@@ -407,13 +440,10 @@ impl Hub {
             lock(&self.latched)[i] = Some((r.log_time_ns, p.clone()));
             payload = Some(p);
         }
-        let tick = self.params.send_time && self.clock_ns.fetch_max(r.log_time_ns, Ordering::SeqCst) < r.log_time_ns;
         let clients = lock(&self.clients);
+        // The clock first, so a client never holds a message newer than its time.
+        self.tick(&clients, r.log_time_ns);
         for c in clients.iter() {
-            // The clock first, so a client never holds a message newer than its time.
-            if tick {
-                self.offer(c, Outgoing::Time(r.log_time_ns));
-            }
             if let Some(subscription_id) = c.subs[i] {
                 let p = payload.get_or_insert_with(|| Arc::from(r.json)).clone();
                 self.offer(
@@ -443,7 +473,15 @@ impl Hub {
     }
 
     fn remove_client(&self, id: u64) {
-        lock(&self.clients).retain(|c| c.id != id);
+        let mut clients = lock(&self.clients);
+        if let Some(k) = clients.iter().position(|c| c.id == id) {
+            let gone = clients.swap_remove(k);
+            for (i, s) in gone.subs.iter().enumerate() {
+                if s.is_some() {
+                    self.subscribers[i].fetch_sub(1, Ordering::SeqCst);
+                }
+            }
+        }
     }
 
     /// Applies one text message from client `id`; problems are answered with a `status`.
@@ -509,6 +547,7 @@ impl Hub {
                 continue;
             }
             c.subs[topic.index()] = Some(sub);
+            self.subscribers[topic.index()].fetch_add(1, Ordering::SeqCst);
             if let Some((log_time_ns, payload)) = &latest[topic.index()] {
                 latched_now.push(Outgoing::Data {
                     subscription_id: sub,
@@ -532,9 +571,12 @@ impl Hub {
             let found = s
                 .as_u64()
                 .and_then(|s| u32::try_from(s).ok())
-                .and_then(|s| c.subs.iter_mut().find(|x| **x == Some(s)));
+                .and_then(|s| c.subs.iter().position(|x| *x == Some(s)));
             match found {
-                Some(slot) => *slot = None,
+                Some(i) => {
+                    c.subs[i] = None;
+                    self.subscribers[i].fetch_sub(1, Ordering::SeqCst);
+                }
                 None => replies.push((STATUS_WARNING, format!("no subscription {s} to end"))),
             }
         }
@@ -561,6 +603,17 @@ pub struct LiveOutput {
 impl RecordOutput for LiveOutput {
     fn put(&mut self, record: &Record<'_>) {
         self.hub.publish(record);
+    }
+
+    /// Subscribed channels, and the latched ones always (a later subscriber gets their last
+    /// message).
+    fn wants(&self, topic: Topic) -> bool {
+        latched(topic) || self.hub.subscribers[topic.index()].load(Ordering::SeqCst) > 0
+    }
+
+    fn skipped(&mut self, log_time_ns: u64) {
+        let clients = lock(&self.hub.clients);
+        self.hub.tick(&clients, log_time_ns);
     }
 }
 
@@ -598,6 +651,7 @@ impl FoxgloveServer {
         let hub = Arc::new(Hub {
             params: params.clone(),
             clients: Mutex::new(Vec::new()),
+            subscribers: std::array::from_fn(|_| AtomicUsize::new(0)),
             latched: Mutex::new(std::array::from_fn(|_| None)),
             clock_ns: AtomicU64::new(0),
             next_client: AtomicU64::new(0),
@@ -814,6 +868,52 @@ async fn connection(stream: tokio::net::TcpStream, peer: SocketAddr, hub: Arc<Hu
     });
 }
 
+/// A live stream that lives for the whole run: the server and a recorder thread of its own with
+/// no file ([`RecordSink::start_with`]), so starting and stopping the recording does not touch
+/// it. Feed [`Self::sink`] with the same [`crate::app::recorder::tap::StackTap`] calls as a
+/// recording (a second tap: each keeps its own throttles). When a run records from start to end
+/// anyway (headless), one sink with the file and [`FoxgloveServer::output`] builds each message
+/// once for both instead.
+pub struct LiveStream {
+    server: FoxgloveServer,
+    sink: RecordSink,
+}
+
+impl LiveStream {
+    /// Binds `addr` (see [`FoxgloveServer::start`]) and starts the recorder thread; with
+    /// [`Backpressure::Drop`] a busy stream never delays the control loop.
+    pub fn start(
+        addr: SocketAddr,
+        meta: &SessionMeta,
+        recorder: &RecorderParams,
+        params: &FoxgloveParams,
+        policy: Backpressure,
+        on_event: impl Fn(&LiveEvent) + Send + Sync + 'static,
+    ) -> Result<Self, LiveError> {
+        let server = FoxgloveServer::start(addr, &ServerInfo::from_session(meta), params, on_event)?;
+        let sink = RecordSink::start_with(None, vec![Box::new(server.output())], recorder, policy)?;
+        Ok(Self { server, sink })
+    }
+
+    pub fn sink(&self) -> &RecordSink {
+        &self.sink
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.server.local_addr()
+    }
+
+    pub fn stats(&self) -> LiveStats {
+        self.server.stats()
+    }
+
+    /// Sends what is queued, then closes the connections.
+    pub fn stop(self) -> (RecordingReport, LiveStats) {
+        let report = self.sink.stop();
+        (report, self.server.shutdown())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -856,7 +956,10 @@ mod tests {
     }
 
     async fn connect(addr: SocketAddr) -> Ws {
-        let stream = TcpStream::connect(addr).await.unwrap();
+        handshake(TcpStream::connect(addr).await.unwrap(), addr).await
+    }
+
+    async fn handshake(stream: TcpStream, addr: SocketAddr) -> Ws {
         let mut req = format!("ws://{addr}/").into_client_request().unwrap();
         req.headers_mut()
             .insert("Sec-WebSocket-Protocol", HeaderValue::from_static(SUBPROTOCOL));
@@ -1094,8 +1197,10 @@ mod tests {
             .enable_all()
             .build()
             .unwrap();
+        // The byte budget is what the stalled client hits; the message count is ample so the
+        // reading client keeps up even on a loaded machine.
         let params = FoxgloveParams {
-            client_queue_messages: 16,
+            client_queue_messages: 4096,
             client_queue_bytes: 256 * 1024,
             send_time: false,
         };
@@ -1104,7 +1209,10 @@ mod tests {
         let (stalled_peer, published) = rt.block_on(async {
             let sub =
                 |topic: Topic| json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel_id(topic)}]});
-            let mut stalled = connect(addr).await;
+            // A small receive buffer, so the kernel cannot absorb much of what it never reads.
+            let socket = tokio::net::TcpSocket::new_v4().unwrap();
+            socket.set_recv_buffer_size(16 * 1024).unwrap();
+            let mut stalled = handshake(socket.connect(addr).await.unwrap(), addr).await;
             next_json(&mut stalled).await;
             next_json(&mut stalled).await;
             send_json(&mut stalled, sub(Topic::Depth)).await;
@@ -1250,6 +1358,70 @@ mod tests {
                 .any(|e| matches!(e, LiveEvent::Disconnected { reason, .. } if reason == "closed by the client")),
             "{ev:?}"
         );
+    }
+
+    #[test]
+    fn a_live_stream_without_a_file_builds_only_what_is_subscribed_or_latched() {
+        use crate::app::recorder::tap::StackTap;
+        use crate::app::telemetry::Telemetry;
+        use crate::config::Config;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let recorder = RecorderParams::default();
+        let live = LiveStream::start(
+            loopback(),
+            &meta(),
+            &recorder,
+            &FoxgloveParams::default(),
+            Backpressure::Drop,
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(live.sink().file_name(), "no file");
+        const N: usize = 20;
+        let live = rt.block_on(async move {
+            let mut ws = connect(live.local_addr()).await;
+            next_json(&mut ws).await;
+            next_json(&mut ws).await;
+            let subs = json!({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": channel_id(Topic::Pose)},
+                {"id": 2, "channelId": channel_id(Topic::Scan)},
+            ]});
+            send_json(&mut ws, subs).await;
+            let server = &live.server;
+            until(server, |s| s.subscriptions == 2).await;
+            let mut tap = StackTap::new(&Config::default(), &recorder);
+            for k in 0..N {
+                let mut t = Telemetry::empty("sim");
+                t.stamp_s = k as f64 * 0.1;
+                tap.on_decision(live.sink(), t);
+            }
+            let mut got = [0usize; 2];
+            while got.iter().sum::<usize>() < 2 * N {
+                let Some(Message::Binary(b)) = next(&mut ws).await else {
+                    panic!("expected binary")
+                };
+                if let Some((sub, _, payload)) = data_frame(&b) {
+                    let topic = [Topic::Pose, Topic::Scan][sub as usize - 1];
+                    let v: Value = serde_json::from_slice(payload).unwrap();
+                    check_against(&schema::schema_json(topic.schema_name()).unwrap(), &v, topic.name());
+                    got[sub as usize - 1] += 1;
+                }
+            }
+            assert_eq!(got, [N, N]);
+            assert_eq!(tap.lost, 0);
+            live
+        });
+        let (report, stats) = live.stop();
+        // Poses and scans, plus the first path and modes (latched); no state, transforms, lanes...
+        assert_eq!(
+            (report.messages, report.dropped, report.error),
+            (2 * N as u64 + 2, 0, None)
+        );
+        assert_eq!(report.path, "");
+        assert_eq!((stats.sent, stats.dropped), (2 * N as u64, 0));
     }
 
     #[test]

@@ -332,6 +332,13 @@ pub struct Record<'a> {
 /// message is built, so it must not block: a live stream queues or drops, it never waits.
 pub trait RecordOutput: Send {
     fn put(&mut self, record: &Record<'_>);
+    /// Whether this output takes messages on `topic` now (a live stream with nobody subscribed
+    /// does not). A recorder without a file builds only what some output wants.
+    fn wants(&self, _topic: Topic) -> bool {
+        true
+    }
+    /// The log time of a message nobody wanted, so an output can still follow the robot clock.
+    fn skipped(&mut self, _log_time_ns: u64) {}
 }
 
 /// One session: the message builder, its file (if any) and its extra outputs.
@@ -537,9 +544,24 @@ impl Recorder {
         Ok(cid)
     }
 
+    /// Whether the file or some output takes `topic` now.
+    fn wanted(&self, topic: Topic) -> bool {
+        self.writer.is_some() || self.outputs.iter().any(|o| o.wants(topic))
+    }
+
+    fn skip(&mut self, log_time_ns: u64) {
+        for o in &mut self.outputs {
+            o.skipped(log_time_ns);
+        }
+    }
+
     /// Serializes `msg` once into the [`Record`] on `topic` at `log_time_ns`, writes it to the
-    /// file and hands the same bytes to every output.
+    /// file and hands the same bytes to every output (nothing when nobody wants the topic).
     fn put<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<(), RecorderError> {
+        if !self.wanted(topic) {
+            self.skip(log_time_ns);
+            return Ok(());
+        }
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, msg).map_err(|source| RecorderError::Json {
             path: self.label(),
@@ -776,8 +798,13 @@ impl Recorder {
         } else {
             (self.params.depth_downsample, self.params.depth_encoding)
         };
-        let img = convert::depth_message(ts, &frame.image, f, encoding);
-        self.put(Topic::Depth, ns, &img)?;
+        // The costliest message (downsampling, base64): not built when nobody takes it.
+        if self.wanted(Topic::Depth) {
+            let img = convert::depth_message(ts, &frame.image, f, encoding);
+            self.put(Topic::Depth, ns, &img)?;
+        } else {
+            self.skip(ns);
+        }
         self.put(
             Topic::DepthCalibration,
             ns,
