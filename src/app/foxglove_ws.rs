@@ -485,39 +485,47 @@ impl Hub {
     }
 
     /// Applies one text message from client `id`; problems are answered with a `status`.
+    ///
+    /// All of it happens under the clients lock, latched messages included: [`Self::publish`]
+    /// stores a latched message before it takes that lock, so a new subscriber gets either the
+    /// newest message from the latch or an older one followed by the newest, never the
+    /// newest followed by a stale one.
     fn handle_text(&self, id: u64, text: &str) {
         let mut replies: Vec<(u8, String)> = Vec::new();
         let mut latched_now: Vec<Outgoing> = Vec::new();
+        let mut clients = lock(&self.clients);
+        let Some(c) = clients.iter_mut().find(|c| c.id == id) else {
+            return;
+        };
         match serde_json::from_str::<Value>(text) {
             Err(e) => replies.push((STATUS_ERROR, format!("not a JSON message: {e}"))),
             Ok(v) => match v.get("op").and_then(Value::as_str) {
-                Some("subscribe") => self.subscribe(id, &v, &mut replies, &mut latched_now),
-                Some("unsubscribe") => self.unsubscribe(id, &v, &mut replies),
+                Some("subscribe") => self.subscribe(c, &v, &mut replies, &mut latched_now),
+                Some("unsubscribe") => self.unsubscribe(c, &v, &mut replies),
                 Some(op) => replies.push((STATUS_WARNING, format!("op `{op}` is not supported by this server"))),
                 None => replies.push((STATUS_ERROR, "message has no string `op` field".into())),
             },
         }
-        let clients = lock(&self.clients);
-        if let Some(c) = clients.iter().find(|c| c.id == id) {
-            for (level, message) in replies {
-                self.offer(c, Outgoing::Text(status_json(level, &message)));
-            }
-            for o in latched_now {
-                self.offer(c, o);
-            }
+        for (level, message) in replies {
+            self.offer(c, Outgoing::Text(status_json(level, &message)));
+        }
+        for o in latched_now {
+            self.offer(c, o);
         }
     }
 
-    fn subscribe(&self, id: u64, v: &Value, replies: &mut Vec<(u8, String)>, latched_now: &mut Vec<Outgoing>) {
+    fn subscribe(
+        &self,
+        c: &mut ClientSlot,
+        v: &Value,
+        replies: &mut Vec<(u8, String)>,
+        latched_now: &mut Vec<Outgoing>,
+    ) {
         let Some(items) = v.get("subscriptions").and_then(Value::as_array) else {
             replies.push((STATUS_ERROR, "subscribe without a `subscriptions` array".into()));
             return;
         };
         let latest = lock(&self.latched).clone();
-        let mut clients = lock(&self.clients);
-        let Some(c) = clients.iter_mut().find(|c| c.id == id) else {
-            return;
-        };
         for item in items {
             let sub = item
                 .get("id")
@@ -558,13 +566,9 @@ impl Hub {
         }
     }
 
-    fn unsubscribe(&self, id: u64, v: &Value, replies: &mut Vec<(u8, String)>) {
+    fn unsubscribe(&self, c: &mut ClientSlot, v: &Value, replies: &mut Vec<(u8, String)>) {
         let Some(ids) = v.get("subscriptionIds").and_then(Value::as_array) else {
             replies.push((STATUS_ERROR, "unsubscribe without a `subscriptionIds` array".into()));
-            return;
-        };
-        let mut clients = lock(&self.clients);
-        let Some(c) = clients.iter_mut().find(|c| c.id == id) else {
             return;
         };
         for s in ids {
