@@ -467,6 +467,9 @@ impl PoseSource {
     }
 }
 
+/// The UI's snapshot period, seconds (15 Hz: enough for a terminal over SSH).
+const UI_PERIOD_S: f64 = 1.0 / 15.0;
+
 /// One odometry or IMU sample: to the pose, the recording and SLAM, in that order.
 fn take_sensor(msg: SensorMsg, pose: &mut PoseSource, rec: &mut Option<Active>, slam: &SlamLink) {
     pose.on_sensor(&msg);
@@ -538,7 +541,9 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                 let decision = autonomy.decide_frame(&frame, here, VelocityCommand::STOP, now);
                 decision_rate.tick(now);
                 let _ = w.cmd_tx.send(StampedCommand { stamp_s: w.shared.clock_s(), cmd: decision.cmd });
-                let publish = now - last_publish_s >= 1.0 / 15.0;
+                // At most 15 Hz; the slack keeps every other 30 Hz frame (two frame periods are
+                // 66.7 ms give or take the stamps' rounding, which alone made it every third).
+                let publish = now - last_publish_s >= UI_PERIOD_S - 0.25 / cfg.camera.rate_hz;
                 if publish || rec.is_some() {
                     if publish {
                         last_publish_s = now;
