@@ -245,6 +245,8 @@ pub struct Config {
     pub orca_robot: crate::app::baselines::OrcaRobotParams,
     /// Session recording to MCAP.
     pub recorder: crate::app::recorder::RecorderParams,
+    /// The live Foxglove WebSocket stream (`run --foxglove ADDR`; off unless asked for).
+    pub foxglove: crate::app::foxglove_ws::FoxgloveParams,
 }
 
 impl Config {
@@ -266,6 +268,7 @@ impl Config {
         self.obstacles.validate()?;
         self.orca_robot.validate()?;
         self.recorder.validate()?;
+        self.foxglove.validate()?;
         Ok(())
     }
 

@@ -452,6 +452,11 @@ pub fn run_robot(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
     if args.headless && !(args.duration_s.is_finite() && args.duration_s > 0.0) {
         anyhow::bail!("--duration-s {} must be a positive number of seconds", args.duration_s);
     }
+    if args.headless && (args.record.record || args.live.foxglove.is_some()) {
+        anyhow::bail!(
+            "the headless robot run neither records nor streams: run the console on the robot (leave out --headless) for --record and --foxglove"
+        );
+    }
     run_robot_with_camera(args, cfg)
 }
 

@@ -25,6 +25,7 @@ use tokio::sync::{mpsc, watch};
 
 use crate::app::autonomy::Autonomy;
 use crate::app::backend::{run_sim_backend, BackendOutputs, SensorMsg, Shared, SimTruth, StampedCommand};
+use crate::app::foxglove_ws::LiveStream;
 use crate::app::rates::RateMeter;
 use crate::app::recorder::session::{Backpressure, RecordSink};
 use crate::app::recorder::tap::{PathPoses, StackTap};
@@ -163,6 +164,28 @@ pub fn run_console_with_log(
         .enable_all()
         .build()
         .context("starting tokio")?;
+    // `--foxglove`: bound now, so a taken port is an error before the screen opens.
+    let live = match args.live.foxglove {
+        Some(addr) => {
+            let (log, t0) = (log_tx.clone(), std::time::Instant::now());
+            let params = args.record.params(&cfg.recorder);
+            Some(crate::app::run::start_live_stream(
+                addr,
+                &cfg,
+                &params,
+                &backend.label,
+                &backend.world,
+                move |e| {
+                    let _ = log.try_send(LogLine {
+                        stamp_s: t0.elapsed().as_secs_f64(),
+                        level: LogLevel::Info,
+                        text: format!("Foxglove: {e}"),
+                    });
+                },
+            )?)
+        }
+        None => None,
+    };
     rt.block_on(console_main(
         args.clone(),
         cfg,
@@ -170,6 +193,7 @@ pub fn run_console_with_log(
         stack,
         worker,
         (log_tx, log_rx),
+        live,
     ))
 }
 
@@ -207,6 +231,7 @@ async fn console_main(
     stack: Stack,
     slam_worker: SlamWorker,
     (log_tx, log_rx): (mpsc::Sender<LogLine>, mpsc::Receiver<LogLine>),
+    live: Option<LiveStream>,
 ) -> anyhow::Result<()> {
     let shared = Arc::new(Shared::default());
     let (cmd_tx, cmd_rx) = watch::channel(StampedCommand {
@@ -256,6 +281,7 @@ async fn console_main(
         world,
         backend: label.clone(),
         has_truth,
+        live,
     };
     let control = tokio::spawn(control_task(cfg.clone(), wiring, stack, recording));
     let ui_opts = crate::app::ui::terminal::ConsoleOptions {
@@ -325,6 +351,30 @@ struct Recording {
     world: String,
     backend: String,
     has_truth: bool,
+    /// The live Foxglove stream (`--foxglove`), for the whole session; the control task takes
+    /// it into [`Sinks`] at start.
+    live: Option<LiveStream>,
+}
+
+/// The recording (toggled by the operator) and the live stream (the whole session): fed by the
+/// same calls, each through a tap of its own (own throttles and on-change state, so a
+/// recording started mid-session gets its own goal, path and map).
+#[derive(Default)]
+struct Sinks {
+    rec: Option<Active>,
+    live: Option<(LiveStream, StackTap)>,
+}
+
+impl Sinks {
+    /// Each sink with its tap.
+    fn each(&mut self) -> impl Iterator<Item = (&RecordSink, &mut StackTap)> {
+        let rec = self.rec.iter_mut().map(|a| (&a.sink, &mut a.tap));
+        rec.chain(self.live.iter_mut().map(|(l, tap)| (l.sink(), tap)))
+    }
+
+    fn any(&self) -> bool {
+        self.rec.is_some() || self.live.is_some()
+    }
 }
 
 /// A running recording as the control task holds it.
@@ -345,37 +395,51 @@ impl Active {
     }
 }
 
-/// Sends a log line to the console (dropped if its queue is full: the UI is only slow) and to
-/// the recording.
-fn log_line(w: &Wiring, rec: &mut Option<Active>, stamp_s: f64, level: LogLevel, text: String) {
-    if let Some(a) = rec.as_mut() {
-        a.tap.log(&a.sink, stamp_s, level, text.clone());
+/// Sends a log line to the console (dropped if its queue is full: the UI is only slow), to the
+/// recording and to the live stream.
+fn log_line(w: &Wiring, sinks: &mut Sinks, stamp_s: f64, level: LogLevel, text: String) {
+    for (sink, tap) in sinks.each() {
+        tap.log(sink, stamp_s, level, text.clone());
     }
     let _ = w.log_tx.try_send(LogLine { stamp_s, level, text });
 }
 
 /// Starts recording; a failure is logged and recording stays off.
-fn start_recording(cfg: &Config, r: &Recording, w: &Wiring, rec: &mut Option<Active>, now_s: f64) {
-    if rec.is_some() {
+fn start_recording(cfg: &Config, r: &Recording, w: &Wiring, sinks: &mut Sinks, now_s: f64) {
+    if sinks.rec.is_some() {
         return;
     }
     match crate::app::run::start_recording(cfg, &r.params, &r.backend, &r.world, Backpressure::Drop) {
         Ok(sink) => {
             let text = format!("recording to {}", sink.path().display());
-            *rec = Some(Active {
+            sinks.rec = Some(Active {
                 tap: StackTap::new(cfg, &r.params),
                 sink,
             });
-            log_line(w, rec, now_s, LogLevel::Info, text);
+            log_line(w, sinks, now_s, LogLevel::Info, text);
         }
-        Err(e) => log_line(w, rec, now_s, LogLevel::Error, format!("cannot start recording: {e:#}")),
+        Err(e) => log_line(
+            w,
+            sinks,
+            now_s,
+            LogLevel::Error,
+            format!("cannot start recording: {e:#}"),
+        ),
     }
+}
+
+/// Takes the live stream (if any) into the sinks, with a tap of its own.
+fn start_live(cfg: &Config, r: &mut Recording, w: &Wiring, sinks: &mut Sinks, now_s: f64) {
+    let Some(live) = r.live.take() else { return };
+    let text = format!("streaming to Foxglove on ws://{}", live.local_addr());
+    sinks.live = Some((live, StackTap::new(cfg, &r.params)));
+    log_line(w, sinks, now_s, LogLevel::Info, text);
 }
 
 /// Stops recording: the file is finished on a blocking thread (it flushes and fsyncs), which
 /// logs the outcome when done. `why` says why when it was not the operator.
-fn stop_recording(w: &Wiring, rec: &mut Option<Active>, now_s: f64, why: Option<String>) {
-    let Some(a) = rec.take() else { return };
+fn stop_recording(w: &Wiring, sinks: &mut Sinks, now_s: f64, why: Option<String>) {
+    let Some(a) = sinks.rec.take() else { return };
     if let Some(why) = &why {
         let _ = w.log_tx.try_send(LogLine {
             stamp_s: now_s,
@@ -471,19 +535,19 @@ impl PoseSource {
 const UI_PERIOD_S: f64 = 1.0 / 15.0;
 
 /// One odometry or IMU sample: to the pose, the recording and SLAM, in that order.
-fn take_sensor(msg: SensorMsg, pose: &mut PoseSource, rec: &mut Option<Active>, slam: &SlamLink) {
+fn take_sensor(msg: SensorMsg, pose: &mut PoseSource, sinks: &mut Sinks, slam: &SlamLink) {
     pose.on_sensor(&msg);
-    if let Some(a) = rec.as_mut() {
+    for (sink, tap) in sinks.each() {
         match &msg {
-            SensorMsg::Wheels(t) => a.tap.on_wheels(&a.sink, t),
-            SensorMsg::Imu(s) => a.tap.on_imu(&a.sink, s),
+            SensorMsg::Wheels(t) => tap.on_wheels(sink, t),
+            SensorMsg::Imu(s) => tap.on_imu(sink, s),
         }
     }
     slam.send(SlamInput::Sensor(msg));
 }
 
 /// MORP, the policy and the telemetry snapshot, on every frame.
-async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recording) -> anyhow::Result<()> {
+async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, mut recording: Recording) -> anyhow::Result<()> {
     let Stack {
         mut autonomy,
         il_note,
@@ -498,7 +562,7 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
     let mut ui_rate = RateMeter::new("telemetry", 15.0);
     let mut last_publish_s = f64::NEG_INFINITY;
     let mut fault: Option<String> = None;
-    let mut rec: Option<Active> = None;
+    let mut sinks = Sinks::default();
     let mut path_poses = PathPoses::default();
     let mut pose = PoseSource::new(&cfg, initial, slam_rx.borrow_and_update().clone());
     if let Some(p) = pose.on_slam(slam_rx.borrow().clone()) {
@@ -507,16 +571,38 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
             .context("starting the planner thread")?;
     }
     if recording.start {
-        start_recording(&cfg, &recording, &w, &mut rec, w.shared.clock_s());
+        start_recording(&cfg, &recording, &w, &mut sinks, w.shared.clock_s());
     }
     if let Some(note) = il_note {
-        log_line(&w, &mut rec, w.shared.clock_s(), LogLevel::Warn, note);
+        log_line(&w, &mut sinks, w.shared.clock_s(), LogLevel::Warn, note);
     }
+    start_live(&cfg, &mut recording, &w, &mut sinks, w.shared.clock_s());
     loop {
         // A recorder that died (disk full, I/O error) stops the recording, not the robot.
-        if let Some(why) = rec.as_ref().filter(|a| a.sink.is_closed()).map(|a| a.sink.error()) {
+        if let Some(why) = sinks
+            .rec
+            .as_ref()
+            .filter(|a| a.sink.is_closed())
+            .map(|a| a.sink.error())
+        {
             let why = why.unwrap_or_else(|| "the recorder thread ended".into());
-            stop_recording(&w, &mut rec, w.shared.clock_s(), Some(why));
+            stop_recording(&w, &mut sinks, w.shared.clock_s(), Some(why));
+        }
+        if let Some(why) = sinks
+            .live
+            .as_ref()
+            .filter(|(l, _)| l.sink().is_closed())
+            .map(|(l, _)| l.sink().error())
+        {
+            sinks.live = None;
+            let why = why.unwrap_or_else(|| "its recorder thread ended".into());
+            log_line(
+                &w,
+                &mut sinks,
+                w.shared.clock_s(),
+                LogLevel::Error,
+                format!("Foxglove stream stopped: {why}"),
+            );
         }
         tokio::select! {
             changed = w.frame_rx.changed() => {
@@ -528,7 +614,7 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                 // in random order): SLAM then matches the frame with the odometry of its moment,
                 // which matters when turning (1.8 rad/s is 2 degrees in 20 ms).
                 while let Ok(msg) = w.sensor_rx.try_recv() {
-                    take_sensor(msg, &mut pose, &mut rec, &slam);
+                    take_sensor(msg, &mut pose, &mut sinks, &slam);
                 }
                 if !slam.offer_frame(&frame) {
                     anyhow::bail!("the SLAM task is gone");
@@ -544,7 +630,7 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                 // At most 15 Hz; the slack keeps every other 30 Hz frame (two frame periods are
                 // 66.7 ms give or take the stamps' rounding, which alone made it every third).
                 let publish = now - last_publish_s >= UI_PERIOD_S - 0.25 / cfg.camera.rate_hz;
-                if publish || rec.is_some() {
+                if publish || sinks.any() {
                     if publish {
                         last_publish_s = now;
                         ui_rate.tick(now);
@@ -566,16 +652,13 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                     };
                     let mut t = snapshot(&cfg, &autonomy, &decision, &frame, view);
                     t.path = path_poses.poses(autonomy.path());
-                    if let Some(a) = rec.as_mut() {
+                    t.recording = sinks.rec.as_ref().map(Active::label);
+                    for (sink, tap) in sinks.each() {
                         // The decided frame first, then the state: a rerun pairs them by time.
-                        a.tap.on_frame(&a.sink, &frame);
-                        t.recording = Some(a.label());
-                        let ui_copy = publish.then(|| t.clone());
-                        a.tap.on_decision(&a.sink, t);
-                        if let Some(t) = ui_copy {
-                            publish_ui(&w, t, &frame, &cfg);
-                        }
-                    } else {
+                        tap.on_frame(sink, &frame);
+                        tap.on_decision(sink, t.clone());
+                    }
+                    if publish {
                         publish_ui(&w, t, &frame, &cfg);
                     }
                 }
@@ -596,15 +679,15 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                     // The backend acts on this within one physics slice, before any frame.
                     w.shared.estop.store(on, Ordering::SeqCst);
                 }
-                if let Some(a) = rec.as_mut() {
-                    a.tap.on_operator(&a.sink, now, &op);
+                for (sink, tap) in sinks.each() {
+                    tap.on_operator(sink, now, &op);
                 }
                 if let Some(msg) = autonomy.handle(&op, now) {
-                    log_line(&w, &mut rec, now, LogLevel::Warn, msg);
+                    log_line(&w, &mut sinks, now, LogLevel::Warn, msg);
                 }
                 match op {
-                    Command::SetRecording(true) => start_recording(&cfg, &recording, &w, &mut rec, now),
-                    Command::SetRecording(false) => stop_recording(&w, &mut rec, now, None),
+                    Command::SetRecording(true) => start_recording(&cfg, &recording, &w, &mut sinks, now),
+                    Command::SetRecording(false) => stop_recording(&w, &mut sinks, now, None),
                     Command::SetSlamMode(m) => {
                         slam.send(SlamInput::SetMode(m));
                     }
@@ -614,9 +697,16 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
                     Command::Quit => {
                         w.shared.estop.store(true, Ordering::SeqCst);
                         // Finish the file before the runtime goes away.
-                        if let Some(a) = rec.take() {
-                            let _ = tokio::task::spawn_blocking(move || a.sink.stop()).await;
-                        }
+                        let (rec, live) = (sinks.rec.take(), sinks.live.take());
+                        let _ = tokio::task::spawn_blocking(move || {
+                            if let Some(a) = rec {
+                                a.sink.stop();
+                            }
+                            if let Some((l, _)) = live {
+                                l.stop();
+                            }
+                        })
+                        .await;
                         return Ok(());
                     }
                     _ => {}
@@ -624,7 +714,7 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, recording: Recor
             }
             msg = w.sensor_rx.recv() => {
                 if let Some(msg) = msg {
-                    take_sensor(msg, &mut pose, &mut rec, &slam);
+                    take_sensor(msg, &mut pose, &mut sinks, &slam);
                 }
             }
             f = w.fault_rx.changed() => {

@@ -15,9 +15,11 @@ use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
 use crate::app::episode::{run_episode, Controller, EpisodeParams, Outcome, RobotState, SensorBatch};
+use crate::app::foxglove_ws::{exposure_warning, FoxgloveServer, LiveEvent, LiveStream, ServerInfo};
 use crate::app::recorder::session::{session_meta, Backpressure, RecordSink, RecordingReport};
 use crate::app::recorder::tap::StackTap;
 use crate::app::recorder::RecorderParams;
+use crate::app::recorder::{RecordOutput, SessionMeta};
 use crate::app::telemetry::{Command, LocalPolicyKind, LogLevel, SlamMode, Telemetry};
 use crate::app::worlds::load_scenario_with_people;
 use crate::config::Config;
@@ -82,6 +84,8 @@ pub struct RunArgs {
     pub color: crate::app::ui::theme::ColorChoice,
     #[command(flatten)]
     pub record: RecordArgs,
+    #[command(flatten)]
+    pub live: crate::app::foxglove_ws::FoxgloveArgs,
 }
 
 /// SLAM's mode when the console starts.
@@ -274,7 +278,11 @@ pub fn start_recording(
     world: &str,
     policy: Backpressure,
 ) -> anyhow::Result<RecordSink> {
-    params.validate()?;
+    start_sink(cfg, params, backend, world, policy, true, Vec::new())
+}
+
+/// The session's metadata: the config, the backend and world, and how depth is recorded.
+pub fn recording_meta(cfg: &Config, params: &RecorderParams, backend: &str, world: &str) -> SessionMeta {
     // The flags may override the configured recorder (config_toml holds the file's values).
     let depth = if params.depth_full {
         "full (every decided frame, 32FC1)".to_string()
@@ -288,18 +296,79 @@ pub fn start_recording(
     } else {
         "off".to_string()
     };
-    let meta = session_meta(
+    session_meta(
         cfg,
         backend,
         world,
         &[("seed", cfg.sim.seed.to_string()), ("depth_recording", depth)],
-    );
-    let sink = RecordSink::start(&params.dir, &meta, params, policy)
+    )
+}
+
+/// A recorder thread writing the session file (when `file`) and handing every message to
+/// `outputs` (the live Foxglove stream): each message is built once for all of them.
+pub fn start_sink(
+    cfg: &Config,
+    params: &RecorderParams,
+    backend: &str,
+    world: &str,
+    policy: Backpressure,
+    file: bool,
+    outputs: Vec<Box<dyn RecordOutput>>,
+) -> anyhow::Result<RecordSink> {
+    params.validate()?;
+    let meta = recording_meta(cfg, params, backend, world);
+    let sink = RecordSink::start_with(file.then_some((params.dir.as_path(), &meta)), outputs, params, policy)
         .with_context(|| format!("starting the recording in {}", params.dir.display()))?;
     Ok(sink)
 }
 
-/// Parses `X,Y` in meters.
+/// `--foxglove ADDR` for a run that records from start to end (headless): binds the live
+/// stream's server, whose [`FoxgloveServer::output`] goes to the run's one recorder (see
+/// [`start_sink`]), so each message is built once for the file and the stream.
+pub fn start_live_server(
+    addr: std::net::SocketAddr,
+    cfg: &Config,
+    params: &RecorderParams,
+    backend: &str,
+    world: &str,
+    on_event: impl Fn(&LiveEvent) + Send + Sync + 'static,
+) -> anyhow::Result<FoxgloveServer> {
+    let meta = live_meta(addr, cfg, params, backend, world);
+    let server = FoxgloveServer::start(addr, &ServerInfo::from_session(&meta), &cfg.foxglove, on_event)?;
+    eprintln!("dpoom: streaming to Foxglove on ws://{}", server.local_addr());
+    Ok(server)
+}
+
+/// `--foxglove ADDR` for the console, whose recording comes and goes: the server with a
+/// recorder thread of its own ([`LiveStream`]), which never waits for a slow client.
+pub fn start_live_stream(
+    addr: std::net::SocketAddr,
+    cfg: &Config,
+    params: &RecorderParams,
+    backend: &str,
+    world: &str,
+    on_event: impl Fn(&LiveEvent) + Send + Sync + 'static,
+) -> anyhow::Result<LiveStream> {
+    let meta = live_meta(addr, cfg, params, backend, world);
+    let live = LiveStream::start(addr, &meta, params, &cfg.foxglove, Backpressure::Drop, on_event)?;
+    eprintln!("dpoom: streaming to Foxglove on ws://{}", live.local_addr());
+    Ok(live)
+}
+
+/// The stream's session metadata, after the warning for an address other machines can reach.
+fn live_meta(
+    addr: std::net::SocketAddr,
+    cfg: &Config,
+    params: &RecorderParams,
+    backend: &str,
+    world: &str,
+) -> SessionMeta {
+    if let Some(w) = exposure_warning(&addr) {
+        eprintln!("dpoom: {w}");
+    }
+    recording_meta(cfg, params, backend, world)
+}
+
 pub fn parse_xy(s: &str) -> Result<(f64, f64), String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 2 {
@@ -386,8 +455,31 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
     };
     let people = sim.people().len();
     let record_params = args.record.params(&cfg.recorder);
-    let (result, recording) = if args.record.record {
-        let sink = start_recording(&cfg, &record_params, &args.backend, &cfg.sim.world, Backpressure::Block)?;
+    let live = match args.live.foxglove {
+        Some(addr) => Some(start_live_server(
+            addr,
+            &cfg,
+            &record_params,
+            &args.backend,
+            &cfg.sim.world,
+            |e| eprintln!("dpoom: {e}"),
+        )?),
+        None => None,
+    };
+    let (result, recording) = if args.record.record || live.is_some() {
+        let outputs: Vec<Box<dyn RecordOutput>> = live
+            .iter()
+            .map(|l| Box::new(l.output()) as Box<dyn RecordOutput>)
+            .collect();
+        let sink = start_sink(
+            &cfg,
+            &record_params,
+            &args.backend,
+            &cfg.sim.world,
+            Backpressure::Block,
+            args.record.record,
+            outputs,
+        )?;
         let map = Arc::new(map_for_record);
         let result = {
             let mut rc = RecordingController::new(&mut controller, &sink, &cfg, map).with_params(&record_params);
@@ -413,7 +505,14 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         if let Some(e) = &report.error {
             eprintln!("dpoom: recording failed: {e} (the file reads up to its last flush)");
         }
-        (result, Some(report))
+        if let Some(server) = live {
+            let st = server.shutdown();
+            eprintln!(
+                "dpoom: Foxglove stream: {} connections, {} messages sent, {} dropped",
+                st.connections, st.sent, st.dropped
+            );
+        }
+        (result, args.record.record.then_some(report))
     } else {
         (run_episode(&mut sim, &mut controller, goal, &params), None)
     };

@@ -1,13 +1,18 @@
 //! The console end to end: the real binary in a pseudo-terminal on the simulator, a goal typed
 //! on the keyboard, the e-stop key pressed on the way and released (Space, then `y` to confirm), and the recording of the
 //! session read back to see what the robot did. SLAM runs in the loop (localization in the
-//! world's map), so this also checks that the pose the robot drives on stays on the truth.
+//! world's map), so this also checks that the pose the robot drives on stays on the truth. The
+//! session also streams live (`--foxglove`, loopback): a Foxglove-protocol client subscribes to
+//! the navigation state while the robot drives.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dpoom::app::replay::Timeline;
 use dpoom::app::telemetry::Blocker;
+use futures_util::{SinkExt, StreamExt};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
 
 /// The room world's own goal (seed 1): `dpoom run --headless --world room` reaches it in about
 /// 15 s of simulated time.
@@ -39,13 +44,23 @@ finish()
         GOAL.0, GOAL.1
     );
     let driver = format!("{}{script}", crate::pty::PRELUDE);
+    let port = free_port();
+    let client = std::thread::spawn(move || watch_live(port));
     let out = Command::new(&py)
         .args(["-c", &driver, env!("CARGO_BIN_EXE_dpoom")])
         .arg(&dir)
-        .args(["--world", "room", "--seed", "1"])
+        .args(["--world", "room", "--seed", "1", "--foxglove"])
+        .arg(format!("127.0.0.1:{port}"))
         .output()
         .unwrap();
     assert!(out.status.success(), "console exited with {:?}", out.status.code());
+    let live = client.join().unwrap();
+    assert!(
+        live.advertised.iter().any(|t| t == "/dpoom/state"),
+        "{:?}",
+        live.advertised
+    );
+    assert!(live.states >= 30, "{} live states in 3 s", live.states);
     let files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(files.len(), 1, "{files:?}");
     let tl = Timeline::load(&files[0], false).unwrap();
@@ -99,4 +114,76 @@ finish()
     assert!(worst < 0.25, "the pose estimate was up to {worst:.2} m off the truth");
     assert!(states.iter().all(|s| s.localized));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A port free a moment ago on loopback (the console binds it a few seconds later).
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap().port()
+}
+
+/// What a live client saw.
+struct Live {
+    advertised: Vec<String>,
+    /// `/dpoom/state` messages received in 3 s, each parsed as JSON with a pose.
+    states: usize,
+}
+
+/// Connects to the console's Foxglove server once it is up (retrying for 10 s), subscribes to
+/// `/dpoom/state` and counts the messages of the next 3 s.
+fn watch_live(port: u16) -> Live {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async move {
+        let addr = format!("127.0.0.1:{port}");
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let stream = loop {
+            match tokio::net::TcpStream::connect(&addr).await {
+                Ok(s) => break s,
+                Err(e) if std::time::Instant::now() < deadline => {
+                    let _ = e;
+                    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+                }
+                Err(e) => panic!("no Foxglove server on {addr}: {e}"),
+            }
+        };
+        let mut req = format!("ws://{addr}/").into_client_request().unwrap();
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.websocket.v1".parse().unwrap());
+        let (mut ws, _) = tokio_tungstenite::client_async(req, stream).await.unwrap();
+        let mut advertised = Vec::new();
+        let mut state_channel = None;
+        while state_channel.is_none() {
+            let Some(Ok(Message::Text(t))) = ws.next().await else {
+                panic!("no advertisement")
+            };
+            let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    let topic = c["topic"].as_str().unwrap().to_string();
+                    if topic == "/dpoom/state" {
+                        state_channel = c["id"].as_u64();
+                    }
+                    advertised.push(topic);
+                }
+            }
+        }
+        let sub = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": state_channel}]});
+        ws.send(Message::Text(sub.to_string().into())).await.unwrap();
+        let mut states = 0;
+        let end = tokio::time::Instant::now() + std::time::Duration::from_secs(3);
+        while let Ok(Some(Ok(m))) = tokio::time::timeout_at(end, ws.next()).await {
+            // messageData: opcode 1, u32 subscription id, u64 timestamp, then the JSON.
+            if let Message::Binary(b) = m {
+                if b.first() == Some(&1) && b.len() > 13 {
+                    let v: serde_json::Value = serde_json::from_slice(&b[13..]).unwrap();
+                    assert!(v["pose"]["x_m"].is_number(), "{v}");
+                    states += 1;
+                }
+            }
+        }
+        Live { advertised, states }
+    })
 }

@@ -74,3 +74,46 @@ fn bad_config_and_missing_map_exit_non_zero_with_a_message() {
         "{err}"
     );
 }
+
+/// `--foxglove`: a headless run serves the live stream on the address asked for and reports
+/// what it sent; a taken port is an error that names it.
+#[test]
+fn foxglove_stream_binds_reports_and_names_a_taken_address() {
+    let out = dpoom()
+        .args([
+            "run",
+            "--headless",
+            "--duration-s",
+            "2",
+            "--world",
+            "empty",
+            "--foxglove",
+            "127.0.0.1:0",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("streaming to Foxglove on ws://127.0.0.1:"), "{err}");
+    assert!(err.contains("Foxglove stream: 0 connections"), "{err}");
+    assert!(!err.contains("not loopback"), "{err}");
+
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let out = dpoom()
+        .args([
+            "run",
+            "--headless",
+            "--duration-s",
+            "2",
+            "--world",
+            "empty",
+            "--foxglove",
+            &addr,
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains(&addr), "the error names the address: {err}");
+}
