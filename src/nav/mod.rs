@@ -17,5 +17,6 @@ pub mod obstacles;
 pub mod orca;
 pub mod planner;
 pub mod policy;
+pub mod queue;
 pub mod raster;
 pub mod slam;
