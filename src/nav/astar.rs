@@ -15,8 +15,11 @@
 //! - Heuristic: octile distance (admissible and consistent because every `c ≥ 1`). The
 //!   original used the squared Euclidean distance, which overestimates and so is not admissible
 //!   (ORIGINAL_CODE.md §5).
-//! - Open list: a 4-ary heap with lazy deletion; ties on f are broken by smaller h (deeper
-//!   nodes first), then by smaller cell index, so results are deterministic.
+//! - Open list: a [`BucketQueue`] (`crate::nav::queue`) with lazy deletion; ties on f are
+//!   broken by smaller h (deeper nodes first), then by smaller cell index, so results are
+//!   deterministic. The queue pops exactly the order a binary heap would, with `O(1)` pushes
+//!   and pops instead of a chain of unpredictable comparisons (a 4-ary heap before it spent
+//!   more than half of a Willow Garage query in its sift-down).
 //! - Speed: per-cell search memory is one 16-byte record (g, parent, a generation stamp that
 //!   says reached/expanded), so a query touches one cache line per neighbour and clears
 //!   nothing. The allowed moves of every cell (bounds, passability, no corner cutting) can be
@@ -30,6 +33,8 @@
 use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
 
 use thiserror::Error;
+
+use super::queue::{self, BucketQueue};
 
 /// A grid prepared for search. All slices are row-major `width x height`.
 #[derive(Debug, Clone, Copy)]
@@ -92,81 +97,17 @@ const MOVES: [(isize, isize, f64); 8] = [
     (-1, -1, SQRT2),
 ];
 
-/// One open-list entry: 16 bytes. `h` only breaks ties, so f32 is enough for it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Open {
-    f: f64,
-    h: f32,
-    idx: u32,
-}
+/// Open-list buckets per cell of f. A step raises f by at most `len · (c(a) + c(b)) / 2 + len`
+/// (a few cells for the planner's bounded factors), so the queue's ring of
+/// [`queue::RING`] buckets spans 32 cells ahead and nearly every push is an `O(1)` append.
+const OPEN_BUCKETS_PER_CELL: f64 = 32.0;
 
-impl Open {
-    /// Smallest f first, then smallest h (deeper nodes), then smallest index.
-    #[inline(always)]
-    fn before(&self, o: &Open) -> bool {
-        if self.f != o.f {
-            return self.f < o.f;
-        }
-        if self.h != o.h {
-            return self.h < o.h;
-        }
-        self.idx < o.idx
-    }
-}
-
-/// A 4-ary min-heap with lazy deletion: shallower than a binary heap, so a pop touches fewer
-/// cache lines; stale entries are skipped when popped.
-#[derive(Debug, Default)]
-struct OpenList {
-    items: Vec<Open>,
-}
-
-impl OpenList {
-    #[inline]
-    fn push(&mut self, e: Open) {
-        let mut k = self.items.len();
-        self.items.push(e);
-        while k > 0 {
-            let p = (k - 1) / 4;
-            let pe = self.items[p];
-            if !e.before(&pe) {
-                break;
-            }
-            self.items[k] = pe;
-            k = p;
-        }
-        self.items[k] = e;
-    }
-
-    #[inline]
-    fn pop(&mut self) -> Option<Open> {
-        let last = self.items.pop()?;
-        let n = self.items.len();
-        if n == 0 {
-            return Some(last);
-        }
-        let top = self.items[0];
-        let mut k = 0;
-        loop {
-            let first = 4 * k + 1;
-            if first >= n {
-                break;
-            }
-            let mut c = first;
-            for j in first + 1..(first + 4).min(n) {
-                if self.items[j].before(&self.items[c]) {
-                    c = j;
-                }
-            }
-            if !self.items[c].before(&last) {
-                break;
-            }
-            self.items[k] = self.items[c];
-            k = c;
-        }
-        self.items[k] = last;
-        Some(top)
-    }
+/// The open-list key of a node: smallest f first, then smallest h (deeper nodes), then
+/// smallest cell index. f and h are non-negative, so they order like their bits; h is only a
+/// tie-break and f32 is enough for it.
+#[inline(always)]
+fn open_key(f: f64, h: f64, idx: u32) -> u128 {
+    queue::key(f, ((h as f32).to_bits() as u64) << 32 | idx as u64)
 }
 
 /// Per-cell search memory, one cache line fetch per neighbour.
@@ -180,16 +121,26 @@ struct Node {
 }
 
 /// Reusable search memory for one grid size.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Workspace {
     nodes: Vec<Node>,
     generation: u32,
-    open: OpenList,
+    open: BucketQueue,
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl Workspace {
     pub fn new() -> Self {
-        Self::default()
+        Self {
+            nodes: Vec::new(),
+            generation: 0,
+            open: BucketQueue::new(OPEN_BUCKETS_PER_CELL),
+        }
     }
 
     /// Starts a query on `n` cells; nothing is cleared unless the size changed or the
@@ -207,7 +158,7 @@ impl Workspace {
             self.generation = 0;
         }
         self.generation += 1;
-        self.open.items.clear();
+        self.open.clear();
     }
 }
 
@@ -289,17 +240,13 @@ pub fn search(
     };
     let (gx, gy) = (goal % w, goal / w);
     let h0 = octile((start % w).abs_diff(gx), (start / w).abs_diff(gy));
-    ws.open.push(Open {
-        f: h0,
-        h: h0 as f32,
-        idx: start as u32,
-    });
+    ws.open.push(open_key(h0, h0, start as u32));
     let wi = w as isize;
     let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
     let mut expansions = 0usize;
 
-    while let Some(Open { idx, .. }) = ws.open.pop() {
-        let cur = idx as usize;
+    while let Some(k) = ws.open.pop() {
+        let cur = queue::tie(k) as u32 as usize;
         if ws.nodes[cur].stamp == expanded {
             continue; // stale duplicate
         }
@@ -349,11 +296,7 @@ pub fn search(
                     x.wrapping_add_signed(dx).abs_diff(gx),
                     y.wrapping_add_signed(dy).abs_diff(gy),
                 );
-                ws.open.push(Open {
-                    f: g_new + hn,
-                    h: hn as f32,
-                    idx: nb as u32,
-                });
+                ws.open.push(open_key(g_new + hn, hn, nb as u32));
             }
         }
     }
@@ -563,20 +506,20 @@ mod tests {
     }
 
     #[test]
-    fn open_list_pops_in_order() {
-        let mut open = OpenList::default();
+    fn open_keys_order_like_f_then_h_then_index() {
         let mut rng = 12345u64;
-        let mut want = Vec::new();
+        let mut entries = Vec::new();
         for i in 0..500u32 {
             rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let f = ((rng >> 40) % 50) as f64;
-            let h = ((rng >> 20) % 7) as f32;
-            open.push(Open { f, h, idx: i });
-            want.push((f, h, i));
+            // Few distinct values, so ties on f and on h are common.
+            let f = ((rng >> 40) % 50) as f64 * 0.5;
+            let h = ((rng >> 20) % 7) as f64;
+            entries.push((f, h, (i * 7919) % 1000));
         }
-        want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
-        let got: Vec<(f64, f32, u32)> = std::iter::from_fn(|| open.pop()).map(|o| (o.f, o.h, o.idx)).collect();
-        assert_eq!(got, want);
+        let mut by_key = entries.clone();
+        by_key.sort_by_key(|(f, h, i)| open_key(*f, *h, *i));
+        entries.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+        assert_eq!(by_key, entries);
     }
 
     #[test]
