@@ -18,9 +18,12 @@
 //!
 //! Implementation notes. The EDT's vertical pass runs as row sweeps (sequential memory) and
 //! is exact in integers; its row pass is exact in f64. The marcher works on a grid padded by
-//! two border cells (no bounds tests in the stencil), keeps one byte of flags per cell and an
-//! indexed binary heap with decrease-key, so each trial cell is in the heap once, like
-//! scikit-fmm's, with ties broken by cell index for determinism. A second-order update that
+//! two border cells (no bounds tests in the stencil), keeps one byte of flags per cell and the
+//! trial band in a [`BucketQueue`] (`crate::nav::queue`) with lazy deletion instead of
+//! scikit-fmm's indexed heap with decrease-key: the march pops cells in the same order (value,
+//! then cell index for determinism), so the results are bit-identical, but pushes and pops are
+//! `O(1)` and no heap position map is written on every update (the heap was half of the
+//! march's time). A second-order update that
 //! would exceed the smallest known neighbour plus one cell is clamped to that value, which
 //! keeps the field 1-Lipschitz on grid neighbours (scikit-fmm has no such clamp; it changes
 //! nothing where the upwind stencil is well-posed).
@@ -30,6 +33,7 @@ use thiserror::Error;
 
 use super::geom::Point2;
 use super::grid::{Cell, CellState, MapLimits, OccupancyGrid};
+use super::queue::{self, BucketQueue};
 
 #[derive(Debug, Error, PartialEq)]
 pub enum DistanceError {
@@ -192,8 +196,6 @@ impl Envelope {
 
 /// Marcher cell flags, one byte per padded cell.
 const KNOWN: u8 = 1;
-/// In the heap with a trial value.
-const TRIAL: u8 = 2;
 /// On the negative side of the contour (signed distances only).
 const NEG: u8 = 4;
 /// Padding around the grid: never known, never updated.
@@ -201,104 +203,10 @@ const BORDER: u8 = 8;
 /// Padding cells on each side: the second-order stencil reaches two cells out.
 const PAD: usize = 2;
 
-#[derive(Clone, Copy)]
-struct Entry {
-    t: f64,
-    idx: u32,
-}
-
-impl Entry {
-    /// Smaller value first, then smaller index, so the march is deterministic.
-    #[inline(always)]
-    fn before(&self, o: &Entry) -> bool {
-        self.t < o.t || (self.t == o.t && self.idx < o.idx)
-    }
-}
-
-/// A binary min-heap of trial cells with decrease-key: each cell is in it at most once and
-/// `pos` says where.
-struct TrialHeap {
-    items: Vec<Entry>,
-    pos: Vec<u32>,
-}
-
-impl TrialHeap {
-    fn new(cells: usize) -> Self {
-        Self {
-            items: Vec::with_capacity(1024),
-            pos: vec![0; cells],
-        }
-    }
-
-    #[inline]
-    fn push(&mut self, e: Entry) {
-        self.items.push(e);
-        self.sift_up(self.items.len() - 1);
-    }
-
-    /// Lowers the value of a cell that is in the heap.
-    #[inline]
-    fn decrease(&mut self, idx: u32, t: f64) {
-        let k = self.pos[idx as usize] as usize;
-        self.items[k].t = t;
-        self.sift_up(k);
-    }
-
-    #[inline]
-    fn pop(&mut self) -> Option<Entry> {
-        let last = self.items.pop()?;
-        if self.items.is_empty() {
-            return Some(last);
-        }
-        let top = std::mem::replace(&mut self.items[0], last);
-        self.sift_down(0);
-        Some(top)
-    }
-
-    #[inline]
-    fn sift_up(&mut self, mut k: usize) {
-        let e = self.items[k];
-        while k > 0 {
-            let p = (k - 1) / 2;
-            let pe = self.items[p];
-            if !e.before(&pe) {
-                break;
-            }
-            self.items[k] = pe;
-            self.pos[pe.idx as usize] = k as u32;
-            k = p;
-        }
-        self.items[k] = e;
-        self.pos[e.idx as usize] = k as u32;
-    }
-
-    #[inline]
-    fn sift_down(&mut self, mut k: usize) {
-        let n = self.items.len();
-        let e = self.items[k];
-        loop {
-            let l = 2 * k + 1;
-            if l >= n {
-                break;
-            }
-            let r = l + 1;
-            let c = if r < n && self.items[r].before(&self.items[l]) {
-                r
-            } else {
-                l
-            };
-            let ce = self.items[c];
-            if !ce.before(&e) {
-                break;
-            }
-            self.items[k] = ce;
-            self.pos[ce.idx as usize] = k as u32;
-            k = c;
-        }
-        self.items[k] = e;
-        self.pos[e.idx as usize] = k as u32;
-    }
-}
+/// Trial-band buckets per cell of distance. A cell's value exceeds its newest known neighbour's
+/// by at most one cell, so the queue's ring of [`queue::RING`] buckets (4 cells ahead) holds
+/// every push and buckets stay small (a few hundred cells on a 1000 x 1000 grid).
+const TRIAL_BUCKETS_PER_CELL: f64 = 256.0;
 
 /// The fast marcher on a grid padded by [`PAD`] cells of [`BORDER`], so neighbour offsets
 /// (±1, ±stride, twice those) need no bounds tests.
@@ -308,7 +216,9 @@ struct Marcher {
     stride: usize,
     t: Vec<f64>,
     flags: Vec<u8>,
-    heap: TrialHeap,
+    /// Trial cells keyed by (value, padded index); stale entries (the cell got a smaller value
+    /// later, or is known) are skipped when popped.
+    trial: BucketQueue,
 }
 
 impl Marcher {
@@ -326,7 +236,7 @@ impl Marcher {
             stride,
             t: vec![f64::INFINITY; n],
             flags,
-            heap: TrialHeap::new(n),
+            trial: BucketQueue::new(TRIAL_BUCKETS_PER_CELL),
         }
     }
 
@@ -416,13 +326,10 @@ impl Marcher {
             }
             let t = self.solve::<SECOND>(j);
             if t < self.t[j] {
+                // Values only decrease, so an older entry of `j` pops after this one and finds
+                // `j` known: lazy deletion gives the same order as a decrease-key heap.
                 self.t[j] = t;
-                if f & TRIAL != 0 {
-                    self.heap.decrease(j as u32, t);
-                } else {
-                    self.flags[j] = f | TRIAL;
-                    self.heap.push(Entry { t, idx: j as u32 });
-                }
+                self.trial.push(queue::key(t, j as u64));
             }
         }
     }
@@ -440,9 +347,12 @@ impl Marcher {
                 self.update_neighbours::<SECOND>(i);
             }
         }
-        while let Some(Entry { idx, .. }) = self.heap.pop() {
-            let i = idx as usize;
-            self.flags[i] = (self.flags[i] & !TRIAL) | KNOWN;
+        while let Some(k) = self.trial.pop() {
+            let i = queue::tie(k) as usize;
+            if self.flags[i] & KNOWN != 0 {
+                continue; // stale
+            }
+            self.flags[i] |= KNOWN;
             self.update_neighbours::<SECOND>(i);
         }
     }
@@ -718,38 +628,6 @@ mod tests {
         for (i, (a, b)) in d.iter().zip(&b).enumerate() {
             assert!((a - b).abs() < 1e-9, "cell {i}: {a} vs {b}");
         }
-    }
-
-    #[test]
-    fn trial_heap_pops_in_order_after_decreases() {
-        let mut heap = TrialHeap::new(400);
-        let mut t = vec![f64::INFINITY; 400];
-        let mut rng = 99u64;
-        let mut next = || {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (rng >> 33) as usize
-        };
-        for _ in 0..2000 {
-            let i = next() % 400;
-            let v = (next() % 1000) as f64 / 7.0;
-            if v < t[i] {
-                if t[i].is_finite() {
-                    heap.decrease(i as u32, v);
-                } else {
-                    heap.push(Entry { t: v, idx: i as u32 });
-                }
-                t[i] = v;
-            }
-        }
-        let mut want: Vec<(f64, u32)> = t
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| v.is_finite())
-            .map(|(i, v)| (*v, i as u32))
-            .collect();
-        want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let got: Vec<(f64, u32)> = std::iter::from_fn(|| heap.pop()).map(|e| (e.t, e.idx)).collect();
-        assert_eq!(got, want);
     }
 
     #[test]
