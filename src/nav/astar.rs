@@ -20,17 +20,19 @@
 //!   deterministic. The queue pops exactly the order a binary heap would, with `O(1)` pushes
 //!   and pops instead of a chain of unpredictable comparisons (a 4-ary heap before it spent
 //!   more than half of a Willow Garage query in its sift-down).
-//! - Speed: per-cell search memory is one 16-byte record (g, parent, a generation stamp that
-//!   says reached/expanded), so a query touches one cache line per neighbour and clears
-//!   nothing. The allowed moves of every cell (bounds, passability, no corner cutting) can be
-//!   precomputed once per map as an 8-bit mask ([`precompute_moves`]); an expansion then
-//!   only walks the set bits.
+//! - Speed: the [`Workspace`] keeps one 16-byte record per cell holding both the cell's
+//!   static data (cost factor, the 8-bit mask of allowed moves: bounds, passability, no
+//!   corner cutting) and its search state (g, the move it was reached by, a generation stamp
+//!   that says reached/expanded), so looking at a neighbour touches one record and a query
+//!   clears nothing. Records are loaded once per grid, keyed by [`GridId`]; the moves can be
+//!   precomputed once per map ([`precompute_moves`]) so loading is a copy.
 //! - Inflation: a cell whose clearance is below `min_clearance` is passable only when leaving
 //!   such a zone: from a cell that is itself below it, to a neighbour with at least the same
 //!   clearance. A start pressed against a wall can therefore back out, and a path never enters
 //!   the inflated zone from outside.
 
-use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
+use std::num::NonZeroU64;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering as AtomicOrdering};
 
 use thiserror::Error;
 
@@ -48,8 +50,26 @@ pub struct SearchGrid<'a> {
     /// Cells with less clearance are only passable when escaping (see the module doc).
     pub min_clearance: f32,
     /// The allowed moves out of each cell, from [`precompute_moves`] on this same grid, or
-    /// `None` to work them out during the search. Purely a speed-up: results are identical.
+    /// `None` to work them out when the search loads the grid. Results are identical.
     pub moves: Option<&'a [u8]>,
+    /// The identity of this grid's contents, so a [`Workspace`] can keep the grid loaded
+    /// between queries; `None` loads it again for every query (fine for small grids).
+    pub id: Option<GridId>,
+}
+
+/// Names the contents of a [`SearchGrid`]: every grid given the same id must have the same
+/// size, costs, clearances, threshold and moves. Take a fresh one per prepared map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridId(NonZeroU64);
+
+impl GridId {
+    /// An id no other call returns in this process.
+    pub fn fresh() -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(1);
+        let v = NEXT.fetch_add(1, AtomicOrdering::Relaxed);
+        // 2^64 grids would take centuries to make; 0 only after a wrap.
+        Self(NonZeroU64::new(v).unwrap_or(NonZeroU64::MIN))
+    }
 }
 
 /// A found path.
@@ -110,20 +130,31 @@ fn open_key(f: f64, h: f64, idx: u32) -> u128 {
     queue::key(f, ((h as f32).to_bits() as u64) << 32 | idx as u64)
 }
 
-/// Per-cell search memory, one cache line fetch per neighbour.
+/// Per-cell record: the cell's static data (cost factor, move mask) next to its search state,
+/// so looking at a neighbour touches one 16-byte record, a quarter of a cache line.
 #[derive(Debug, Clone, Copy)]
-struct Node {
+struct Rec {
     g: f64,
-    parent: u32,
-    /// `2·generation` ⇔ reached in the current query, `2·generation + 1` ⇔ expanded in it;
-    /// anything else is stale.
-    stamp: u32,
+    cost: f32,
+    /// Bits 0-7: the move mask; 8-10: the move that reached the cell (its parent is the
+    /// cell one step back); 11-31: the stamp (see [`Workspace`]).
+    meta: u32,
 }
 
-/// Reusable search memory for one grid size.
+const MOVE_BITS: u32 = 0xff;
+const DIR_SHIFT: u32 = 8;
+const STAMP_SHIFT: u32 = 11;
+/// Stamps are 21 bits: `2·generation` (reached) and `2·generation + 1` (expanded).
+const MAX_GENERATION: u32 = (1 << (32 - STAMP_SHIFT - 1)) - 1;
+
+/// Reusable search memory. It holds the loaded grid's records: a query on the same
+/// [`GridId`] clears nothing (a generation stamp says which records belong to the current
+/// query; they are reset once every ~10⁶ queries when the stamp would wrap), another grid is
+/// loaded in one pass.
 #[derive(Debug)]
 pub struct Workspace {
-    nodes: Vec<Node>,
+    recs: Vec<Rec>,
+    loaded: Option<GridId>,
     generation: u32,
     open: BucketQueue,
 }
@@ -137,24 +168,29 @@ impl Default for Workspace {
 impl Workspace {
     pub fn new() -> Self {
         Self {
-            nodes: Vec::new(),
+            recs: Vec::new(),
+            loaded: None,
             generation: 0,
             open: BucketQueue::new(OPEN_BUCKETS_PER_CELL),
         }
     }
 
-    /// Starts a query on `n` cells; nothing is cleared unless the size changed or the
-    /// generation counter is about to wrap.
-    fn begin(&mut self, n: usize) {
-        if self.nodes.len() != n || self.generation >= u32::MAX / 2 - 1 {
-            self.nodes = vec![
-                Node {
-                    g: f64::INFINITY,
-                    parent: u32::MAX,
-                    stamp: 0,
-                };
-                n
-            ];
+    /// Starts a query on `grid` (whose slice lengths were checked).
+    fn begin(&mut self, grid: &SearchGrid) {
+        let n = grid.width * grid.height;
+        if grid.id.is_none() || self.loaded != grid.id || self.recs.len() != n {
+            self.recs.clear();
+            self.recs.extend((0..n).map(|i| Rec {
+                g: f64::INFINITY,
+                cost: grid.cost[i],
+                meta: grid.moves.map_or_else(|| moves_from(grid, i), |m| m[i]) as u32,
+            }));
+            self.loaded = grid.id;
+            self.generation = 0;
+        } else if self.generation >= MAX_GENERATION {
+            for r in &mut self.recs {
+                r.meta &= MOVE_BITS;
+            }
             self.generation = 0;
         }
         self.generation += 1;
@@ -230,14 +266,13 @@ pub fn search(
             });
         }
     }
-    ws.begin(n);
-    let reached = 2 * ws.generation;
-    let expanded = reached + 1;
-    ws.nodes[start] = Node {
-        g: 0.0,
-        parent: start as u32,
-        stamp: reached,
-    };
+    ws.begin(grid);
+    let reached = (2 * ws.generation) << STAMP_SHIFT;
+    let expanded = reached + (1 << STAMP_SHIFT);
+    const STATIC: u32 = (1 << STAMP_SHIFT) - 1;
+    let r = &mut ws.recs[start];
+    r.g = 0.0;
+    r.meta = (r.meta & MOVE_BITS) | reached;
     let (gx, gy) = (goal % w, goal / w);
     let h0 = octile((start % w).abs_diff(gx), (start / w).abs_diff(gy));
     ws.open.push(open_key(h0, h0, start as u32));
@@ -247,50 +282,49 @@ pub fn search(
 
     while let Some(k) = ws.open.pop() {
         let cur = queue::tie(k) as u32 as usize;
-        if ws.nodes[cur].stamp == expanded {
+        let rc = ws.recs[cur];
+        if rc.meta & !STATIC == expanded {
             continue; // stale duplicate
         }
-        ws.nodes[cur].stamp = expanded;
+        ws.recs[cur].meta = (rc.meta & STATIC) | expanded;
         expansions += 1;
         if cur == goal {
             let mut path = vec![goal];
             let mut c = goal;
             while c != start {
-                c = ws.nodes[c].parent as usize;
+                let dir = (ws.recs[c].meta >> DIR_SHIFT) & 7;
+                c = c.wrapping_add_signed(-offsets[dir as usize]);
                 path.push(c);
             }
             path.reverse();
             return Ok(SearchResult {
                 path,
-                cost: ws.nodes[goal].g,
+                cost: rc.g,
                 expansions,
             });
         }
         if expansions % 1024 == 0 && cancel.is_some_and(|c| c.load(AtomicOrdering::Relaxed)) {
             return Err(SearchError::Cancelled { expansions });
         }
-        let mut mask = match grid.moves {
-            Some(m) => m[cur],
-            None => moves_from(grid, cur),
-        };
+        let mut mask = rc.meta & MOVE_BITS;
         let (x, y) = (cur % w, cur / w);
-        let g_cur = ws.nodes[cur].g;
-        let c_cur = grid.cost[cur] as f64;
+        let c_cur = rc.cost as f64;
         while mask != 0 {
             let k = mask.trailing_zeros() as usize;
             mask &= mask - 1;
             let nb = cur.wrapping_add_signed(offsets[k]);
-            let node = ws.nodes[nb];
-            if node.stamp == expanded {
+            let node = ws.recs[nb];
+            let stamp = node.meta & !STATIC;
+            if stamp == expanded {
                 continue;
             }
             let (dx, dy, len) = MOVES[k];
-            let g_new = g_cur + len * 0.5 * (c_cur + grid.cost[nb] as f64);
-            if node.stamp != reached || g_new < node.g {
-                ws.nodes[nb] = Node {
+            let g_new = rc.g + len * 0.5 * (c_cur + node.cost as f64);
+            if stamp != reached || g_new < node.g {
+                ws.recs[nb] = Rec {
                     g: g_new,
-                    parent: cur as u32,
-                    stamp: reached,
+                    cost: node.cost,
+                    meta: (node.meta & MOVE_BITS) | (k as u32) << DIR_SHIFT | reached,
                 };
                 let hn = octile(
                     x.wrapping_add_signed(dx).abs_diff(gx),
@@ -338,6 +372,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         search(&grid, s.1 * w + s.0, g.1 * w + g.0, &mut Workspace::new(), None)
     }
@@ -440,6 +475,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 2.0,
             moves: None,
+            id: None,
         };
         let mut ws = Workspace::new();
         assert_eq!(search(&grid, 0, 3, &mut ws, None).unwrap().path, vec![0, 1, 2, 3]);
@@ -462,6 +498,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         let stop = AtomicBool::new(true);
         // A heavy cost everywhere except nothing: make the search wide by pointing at a far goal.
@@ -493,6 +530,7 @@ mod tests {
             clearance: &cost,
             min_clearance: 0.0,
             moves: Some(&moves),
+            id: None,
         };
         assert_eq!(
             search(&grid, 0, 5, &mut Workspace::new(), None),
@@ -533,12 +571,49 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         let mut ws = Workspace::new();
         let a = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
         let _ = search(&grid, 5, 17, &mut ws, None);
         let b = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn loaded_grids_switch_and_generations_wrap() {
+        let (w, h, cost) = parse(&["....#.....", ".##.#.###.", ".#..#...#.", ".#.##..#..", "......#..."]);
+        let (_, _, other) = parse(&["..........", "...####...", "...#..#...", "......#...", ".........."]);
+        let clearance = vec![f32::INFINITY; w * h];
+        let a = SearchGrid {
+            width: w,
+            height: h,
+            cost: &cost,
+            clearance: &clearance,
+            min_clearance: 0.0,
+            moves: None,
+            id: Some(GridId::fresh()),
+        };
+        let b = SearchGrid {
+            cost: &other,
+            id: Some(GridId::fresh()),
+            ..a
+        };
+        let fresh = |g: &SearchGrid| search(g, 0, w * h - 1, &mut Workspace::new(), None);
+        let (want_a, want_b) = (fresh(&a), fresh(&b));
+        assert_ne!(want_a, want_b);
+        let mut ws = Workspace::new();
+        for _ in 0..3 {
+            assert_eq!(search(&a, 0, w * h - 1, &mut ws, None), want_a);
+            assert_eq!(search(&a, 0, w * h - 1, &mut ws, None), want_a);
+            assert_eq!(search(&b, 0, w * h - 1, &mut ws, None), want_b);
+        }
+        // The stamp is about to wrap: stale stamps are cleared, not mistaken for this query's.
+        ws.generation = MAX_GENERATION - 1;
+        for _ in 0..4 {
+            assert_eq!(search(&b, 0, w * h - 1, &mut ws, None), want_b);
+        }
+        assert!(ws.generation < 4);
     }
 
     proptest! {
@@ -559,9 +634,9 @@ mod tests {
             let n = w * h;
             let cost: Vec<f32> = (0..n).map(|i| if seed[i] == 0 { f32::INFINITY } else { 1.0 + seed[i] as f32 * 0.3 }).collect();
             let clearance: Vec<f32> = (0..n).map(|i| clear[i] as f32).collect();
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None, id: None };
             let moves = precompute_moves(&grid);
-            let fast = SearchGrid { moves: Some(&moves), ..grid };
+            let fast = SearchGrid { moves: Some(&moves), id: Some(GridId::fresh()), ..grid };
             let (s, g) = (s % n, g % n);
             let mut ws = Workspace::new();
             let a = search(&grid, s, g, &mut ws, None);
@@ -579,7 +654,7 @@ mod tests {
             cost[s] = 1.0;
             cost[g] = 1.0;
             let clearance = vec![f32::INFINITY; w * h];
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None, id: None };
             let r = search(&grid, s, g, &mut Workspace::new(), None);
             match (dijkstra(w, h, &cost, s, g), r) {
                 (None, Err(SearchError::NoPath { .. })) => {}

@@ -49,7 +49,7 @@ use std::sync::atomic::AtomicBool;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::astar::{precompute_moves, search, SearchError, SearchGrid, Workspace};
+use super::astar::{precompute_moves, search, GridId, SearchError, SearchGrid, Workspace};
 use super::distance::{DistanceField, DistanceMethod};
 use super::geom::Point2;
 use super::grid::{Cell, CellState, OccupancyGrid};
@@ -193,6 +193,8 @@ pub struct PlanningMap {
     clearance_cells: Vec<f32>,
     /// The search's move masks (`crate::nav::astar::precompute_moves`), once per map.
     moves: Vec<u8>,
+    /// Lets a reused workspace keep this map loaded (clones share it: same contents).
+    grid_id: GridId,
 }
 
 fn obstacle_rule(policy: UnknownPolicy) -> impl Fn(CellState) -> bool {
@@ -239,6 +241,7 @@ impl PlanningMap {
             clearance: &clearance_cells,
             min_clearance: (params.inflation_radius_m / lim.resolution_m) as f32,
             moves: None,
+            id: None,
         });
         Self {
             grid,
@@ -247,6 +250,7 @@ impl PlanningMap {
             cost,
             clearance_cells,
             moves,
+            grid_id: GridId::fresh(),
         }
     }
 
@@ -359,6 +363,7 @@ impl PlanningMap {
             clearance: &self.clearance_cells,
             min_clearance: minc,
             moves: Some(&self.moves),
+            id: Some(self.grid_id),
         };
         let found = search(&sg, si, gi, ws, cancel).map_err(|e| match e {
             SearchError::NoPath { expansions } => PlanError::NoPath { expansions },
