@@ -15,21 +15,28 @@
 //! - Heuristic: octile distance (admissible and consistent because every `c ≥ 1`). The
 //!   original used the squared Euclidean distance, which overestimates and so is not admissible
 //!   (ORIGINAL_CODE.md §5).
-//! - Open list: a 4-ary heap with lazy deletion; ties on f are broken by smaller h (deeper
-//!   nodes first), then by smaller cell index, so results are deterministic.
-//! - Speed: per-cell search memory is one 16-byte record (g, parent, a generation stamp that
-//!   says reached/expanded), so a query touches one cache line per neighbour and clears
-//!   nothing. The allowed moves of every cell (bounds, passability, no corner cutting) can be
-//!   precomputed once per map as an 8-bit mask ([`precompute_moves`]); an expansion then
-//!   only walks the set bits.
+//! - Open list: a [`BucketQueue`] (`crate::nav::queue`) with lazy deletion; ties on f are
+//!   broken by smaller h (deeper nodes first), then by smaller cell index, so results are
+//!   deterministic. The queue pops exactly the order a binary heap would, with `O(1)` pushes
+//!   and pops instead of a chain of unpredictable comparisons (a 4-ary heap before it spent
+//!   more than half of a Willow Garage query in its sift-down).
+//! - Speed: the [`Workspace`] keeps one 16-byte record per cell holding both the cell's
+//!   static data (cost factor, the 8-bit mask of allowed moves: bounds, passability, no
+//!   corner cutting) and its search state (g, the move it was reached by, a generation stamp
+//!   that says reached/expanded), so looking at a neighbour touches one record and a query
+//!   clears nothing. Records are loaded once per grid, keyed by [`GridId`]; the moves can be
+//!   precomputed once per map ([`precompute_moves`]) so loading is a copy.
 //! - Inflation: a cell whose clearance is below `min_clearance` is passable only when leaving
 //!   such a zone: from a cell that is itself below it, to a neighbour with at least the same
 //!   clearance. A start pressed against a wall can therefore back out, and a path never enters
 //!   the inflated zone from outside.
 
-use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
+use std::num::NonZeroU64;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering as AtomicOrdering};
 
 use thiserror::Error;
+
+use super::queue::{self, BucketQueue};
 
 /// A grid prepared for search. All slices are row-major `width x height`.
 #[derive(Debug, Clone, Copy)]
@@ -43,8 +50,26 @@ pub struct SearchGrid<'a> {
     /// Cells with less clearance are only passable when escaping (see the module doc).
     pub min_clearance: f32,
     /// The allowed moves out of each cell, from [`precompute_moves`] on this same grid, or
-    /// `None` to work them out during the search. Purely a speed-up: results are identical.
+    /// `None` to work them out when the search loads the grid. Results are identical.
     pub moves: Option<&'a [u8]>,
+    /// The identity of this grid's contents, so a [`Workspace`] can keep the grid loaded
+    /// between queries; `None` loads it again for every query (fine for small grids).
+    pub id: Option<GridId>,
+}
+
+/// Names the contents of a [`SearchGrid`]: every grid given the same id must have the same
+/// size, costs, clearances, threshold and moves. Take a fresh one per prepared map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridId(NonZeroU64);
+
+impl GridId {
+    /// An id no other call returns in this process.
+    pub fn fresh() -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(1);
+        let v = NEXT.fetch_add(1, AtomicOrdering::Relaxed);
+        // 2^64 grids would take centuries to make; 0 only after a wrap.
+        Self(NonZeroU64::new(v).unwrap_or(NonZeroU64::MIN))
+    }
 }
 
 /// A found path.
@@ -92,122 +117,84 @@ const MOVES: [(isize, isize, f64); 8] = [
     (-1, -1, SQRT2),
 ];
 
-/// One open-list entry: 16 bytes. `h` only breaks ties, so f32 is enough for it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Open {
-    f: f64,
-    h: f32,
-    idx: u32,
+/// Open-list buckets per cell of f. A step raises f by at most `len · (c(a) + c(b)) / 2 + len`
+/// (a few cells for the planner's bounded factors), so the queue's ring of
+/// [`queue::RING`] buckets spans 32 cells ahead and nearly every push is an `O(1)` append.
+const OPEN_BUCKETS_PER_CELL: f64 = 32.0;
+
+/// The open-list key of a node: smallest f first, then smallest h (deeper nodes), then
+/// smallest cell index. f and h are non-negative, so they order like their bits; h is only a
+/// tie-break and f32 is enough for it.
+#[inline(always)]
+fn open_key(f: f64, h: f64, idx: u32) -> u128 {
+    queue::key(f, ((h as f32).to_bits() as u64) << 32 | idx as u64)
 }
 
-impl Open {
-    /// Smallest f first, then smallest h (deeper nodes), then smallest index.
-    #[inline(always)]
-    fn before(&self, o: &Open) -> bool {
-        if self.f != o.f {
-            return self.f < o.f;
-        }
-        if self.h != o.h {
-            return self.h < o.h;
-        }
-        self.idx < o.idx
-    }
-}
-
-/// A 4-ary min-heap with lazy deletion: shallower than a binary heap, so a pop touches fewer
-/// cache lines; stale entries are skipped when popped.
-#[derive(Debug, Default)]
-struct OpenList {
-    items: Vec<Open>,
-}
-
-impl OpenList {
-    #[inline]
-    fn push(&mut self, e: Open) {
-        let mut k = self.items.len();
-        self.items.push(e);
-        while k > 0 {
-            let p = (k - 1) / 4;
-            let pe = self.items[p];
-            if !e.before(&pe) {
-                break;
-            }
-            self.items[k] = pe;
-            k = p;
-        }
-        self.items[k] = e;
-    }
-
-    #[inline]
-    fn pop(&mut self) -> Option<Open> {
-        let last = self.items.pop()?;
-        let n = self.items.len();
-        if n == 0 {
-            return Some(last);
-        }
-        let top = self.items[0];
-        let mut k = 0;
-        loop {
-            let first = 4 * k + 1;
-            if first >= n {
-                break;
-            }
-            let mut c = first;
-            for j in first + 1..(first + 4).min(n) {
-                if self.items[j].before(&self.items[c]) {
-                    c = j;
-                }
-            }
-            if !self.items[c].before(&last) {
-                break;
-            }
-            self.items[k] = self.items[c];
-            k = c;
-        }
-        self.items[k] = last;
-        Some(top)
-    }
-}
-
-/// Per-cell search memory, one cache line fetch per neighbour.
+/// Per-cell record: the cell's static data (cost factor, move mask) next to its search state,
+/// so looking at a neighbour touches one 16-byte record, a quarter of a cache line.
 #[derive(Debug, Clone, Copy)]
-struct Node {
+struct Rec {
     g: f64,
-    parent: u32,
-    /// `2·generation` ⇔ reached in the current query, `2·generation + 1` ⇔ expanded in it;
-    /// anything else is stale.
-    stamp: u32,
+    cost: f32,
+    /// Bits 0-7: the move mask; 8-10: the move that reached the cell (its parent is the
+    /// cell one step back); 11-31: the stamp (see [`Workspace`]).
+    meta: u32,
 }
 
-/// Reusable search memory for one grid size.
-#[derive(Debug, Default)]
+const MOVE_BITS: u32 = 0xff;
+const DIR_SHIFT: u32 = 8;
+const STAMP_SHIFT: u32 = 11;
+/// Stamps are 21 bits: `2·generation` (reached) and `2·generation + 1` (expanded).
+const MAX_GENERATION: u32 = (1 << (32 - STAMP_SHIFT - 1)) - 1;
+
+/// Reusable search memory. It holds the loaded grid's records: a query on the same
+/// [`GridId`] clears nothing (a generation stamp says which records belong to the current
+/// query; they are reset once every ~10⁶ queries when the stamp would wrap), another grid is
+/// loaded in one pass.
+#[derive(Debug)]
 pub struct Workspace {
-    nodes: Vec<Node>,
+    recs: Vec<Rec>,
+    loaded: Option<GridId>,
     generation: u32,
-    open: OpenList,
+    open: BucketQueue,
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl Workspace {
     pub fn new() -> Self {
-        Self::default()
+        Self {
+            recs: Vec::new(),
+            loaded: None,
+            generation: 0,
+            open: BucketQueue::new(OPEN_BUCKETS_PER_CELL),
+        }
     }
 
-    /// Starts a query on `n` cells; nothing is cleared unless the size changed or the
-    /// generation counter is about to wrap.
-    fn begin(&mut self, n: usize) {
-        if self.nodes.len() != n || self.generation >= u32::MAX / 2 - 1 {
-            self.nodes = vec![
-                Node {
-                    g: f64::INFINITY,
-                    parent: u32::MAX,
-                    stamp: 0,
-                };
-                n
-            ];
+    /// Starts a query on `grid` (whose slice lengths were checked).
+    fn begin(&mut self, grid: &SearchGrid) {
+        let n = grid.width * grid.height;
+        if grid.id.is_none() || self.loaded != grid.id || self.recs.len() != n {
+            self.recs.clear();
+            self.recs.extend((0..n).map(|i| Rec {
+                g: f64::INFINITY,
+                cost: grid.cost[i],
+                meta: grid.moves.map_or_else(|| moves_from(grid, i), |m| m[i]) as u32,
+            }));
+            self.loaded = grid.id;
+            self.generation = 0;
+        } else if self.generation >= MAX_GENERATION {
+            for r in &mut self.recs {
+                r.meta &= MOVE_BITS;
+            }
             self.generation = 0;
         }
         self.generation += 1;
-        self.open.items.clear();
+        self.open.clear();
     }
 }
 
@@ -279,81 +266,71 @@ pub fn search(
             });
         }
     }
-    ws.begin(n);
-    let reached = 2 * ws.generation;
-    let expanded = reached + 1;
-    ws.nodes[start] = Node {
-        g: 0.0,
-        parent: start as u32,
-        stamp: reached,
-    };
+    ws.begin(grid);
+    let reached = (2 * ws.generation) << STAMP_SHIFT;
+    let expanded = reached + (1 << STAMP_SHIFT);
+    const STATIC: u32 = (1 << STAMP_SHIFT) - 1;
+    let r = &mut ws.recs[start];
+    r.g = 0.0;
+    r.meta = (r.meta & MOVE_BITS) | reached;
     let (gx, gy) = (goal % w, goal / w);
     let h0 = octile((start % w).abs_diff(gx), (start / w).abs_diff(gy));
-    ws.open.push(Open {
-        f: h0,
-        h: h0 as f32,
-        idx: start as u32,
-    });
+    ws.open.push(open_key(h0, h0, start as u32));
     let wi = w as isize;
     let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
     let mut expansions = 0usize;
 
-    while let Some(Open { idx, .. }) = ws.open.pop() {
-        let cur = idx as usize;
-        if ws.nodes[cur].stamp == expanded {
+    while let Some(k) = ws.open.pop() {
+        let cur = queue::tie(k) as u32 as usize;
+        let rc = ws.recs[cur];
+        if rc.meta & !STATIC == expanded {
             continue; // stale duplicate
         }
-        ws.nodes[cur].stamp = expanded;
+        ws.recs[cur].meta = (rc.meta & STATIC) | expanded;
         expansions += 1;
         if cur == goal {
             let mut path = vec![goal];
             let mut c = goal;
             while c != start {
-                c = ws.nodes[c].parent as usize;
+                let dir = (ws.recs[c].meta >> DIR_SHIFT) & 7;
+                c = c.wrapping_add_signed(-offsets[dir as usize]);
                 path.push(c);
             }
             path.reverse();
             return Ok(SearchResult {
                 path,
-                cost: ws.nodes[goal].g,
+                cost: rc.g,
                 expansions,
             });
         }
         if expansions % 1024 == 0 && cancel.is_some_and(|c| c.load(AtomicOrdering::Relaxed)) {
             return Err(SearchError::Cancelled { expansions });
         }
-        let mut mask = match grid.moves {
-            Some(m) => m[cur],
-            None => moves_from(grid, cur),
-        };
+        let mut mask = rc.meta & MOVE_BITS;
         let (x, y) = (cur % w, cur / w);
-        let g_cur = ws.nodes[cur].g;
-        let c_cur = grid.cost[cur] as f64;
+        let c_cur = rc.cost as f64;
         while mask != 0 {
             let k = mask.trailing_zeros() as usize;
             mask &= mask - 1;
             let nb = cur.wrapping_add_signed(offsets[k]);
-            let node = ws.nodes[nb];
-            if node.stamp == expanded {
+            let node = ws.recs[nb];
+            let stamp = node.meta & !STATIC;
+            if stamp == expanded {
                 continue;
             }
             let (dx, dy, len) = MOVES[k];
-            let g_new = g_cur + len * 0.5 * (c_cur + grid.cost[nb] as f64);
-            if node.stamp != reached || g_new < node.g {
-                ws.nodes[nb] = Node {
+            let g_new = rc.g + len * 0.5 * (c_cur + node.cost as f64);
+            if stamp != reached || g_new < node.g {
+                ws.recs[nb] = Rec {
                     g: g_new,
-                    parent: cur as u32,
-                    stamp: reached,
+                    cost: node.cost,
+                    meta: (node.meta & MOVE_BITS) | (k as u32) << DIR_SHIFT | reached,
                 };
                 let hn = octile(
                     x.wrapping_add_signed(dx).abs_diff(gx),
                     y.wrapping_add_signed(dy).abs_diff(gy),
                 );
-                ws.open.push(Open {
-                    f: g_new + hn,
-                    h: hn as f32,
-                    idx: nb as u32,
-                });
+                ws.open.push(open_key(g_new + hn, hn, nb as u32));
             }
         }
     }
@@ -395,6 +372,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         search(&grid, s.1 * w + s.0, g.1 * w + g.0, &mut Workspace::new(), None)
     }
@@ -497,6 +475,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 2.0,
             moves: None,
+            id: None,
         };
         let mut ws = Workspace::new();
         assert_eq!(search(&grid, 0, 3, &mut ws, None).unwrap().path, vec![0, 1, 2, 3]);
@@ -519,6 +498,7 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         let stop = AtomicBool::new(true);
         // A heavy cost everywhere except nothing: make the search wide by pointing at a far goal.
@@ -550,6 +530,7 @@ mod tests {
             clearance: &cost,
             min_clearance: 0.0,
             moves: Some(&moves),
+            id: None,
         };
         assert_eq!(
             search(&grid, 0, 5, &mut Workspace::new(), None),
@@ -563,20 +544,20 @@ mod tests {
     }
 
     #[test]
-    fn open_list_pops_in_order() {
-        let mut open = OpenList::default();
+    fn open_keys_order_like_f_then_h_then_index() {
         let mut rng = 12345u64;
-        let mut want = Vec::new();
+        let mut entries = Vec::new();
         for i in 0..500u32 {
             rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let f = ((rng >> 40) % 50) as f64;
-            let h = ((rng >> 20) % 7) as f32;
-            open.push(Open { f, h, idx: i });
-            want.push((f, h, i));
+            // Few distinct values, so ties on f and on h are common.
+            let f = ((rng >> 40) % 50) as f64 * 0.5;
+            let h = ((rng >> 20) % 7) as f64;
+            entries.push((f, h, (i * 7919) % 1000));
         }
-        want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
-        let got: Vec<(f64, f32, u32)> = std::iter::from_fn(|| open.pop()).map(|o| (o.f, o.h, o.idx)).collect();
-        assert_eq!(got, want);
+        let mut by_key = entries.clone();
+        by_key.sort_by_key(|(f, h, i)| open_key(*f, *h, *i));
+        entries.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+        assert_eq!(by_key, entries);
     }
 
     #[test]
@@ -590,12 +571,49 @@ mod tests {
             clearance: &clearance,
             min_clearance: 0.0,
             moves: None,
+            id: None,
         };
         let mut ws = Workspace::new();
         let a = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
         let _ = search(&grid, 5, 17, &mut ws, None);
         let b = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn loaded_grids_switch_and_generations_wrap() {
+        let (w, h, cost) = parse(&["....#.....", ".##.#.###.", ".#..#...#.", ".#.##..#..", "......#..."]);
+        let (_, _, other) = parse(&["..........", "...####...", "...#..#...", "......#...", ".........."]);
+        let clearance = vec![f32::INFINITY; w * h];
+        let a = SearchGrid {
+            width: w,
+            height: h,
+            cost: &cost,
+            clearance: &clearance,
+            min_clearance: 0.0,
+            moves: None,
+            id: Some(GridId::fresh()),
+        };
+        let b = SearchGrid {
+            cost: &other,
+            id: Some(GridId::fresh()),
+            ..a
+        };
+        let fresh = |g: &SearchGrid| search(g, 0, w * h - 1, &mut Workspace::new(), None);
+        let (want_a, want_b) = (fresh(&a), fresh(&b));
+        assert_ne!(want_a, want_b);
+        let mut ws = Workspace::new();
+        for _ in 0..3 {
+            assert_eq!(search(&a, 0, w * h - 1, &mut ws, None), want_a);
+            assert_eq!(search(&a, 0, w * h - 1, &mut ws, None), want_a);
+            assert_eq!(search(&b, 0, w * h - 1, &mut ws, None), want_b);
+        }
+        // The stamp is about to wrap: stale stamps are cleared, not mistaken for this query's.
+        ws.generation = MAX_GENERATION - 1;
+        for _ in 0..4 {
+            assert_eq!(search(&b, 0, w * h - 1, &mut ws, None), want_b);
+        }
+        assert!(ws.generation < 4);
     }
 
     proptest! {
@@ -616,9 +634,9 @@ mod tests {
             let n = w * h;
             let cost: Vec<f32> = (0..n).map(|i| if seed[i] == 0 { f32::INFINITY } else { 1.0 + seed[i] as f32 * 0.3 }).collect();
             let clearance: Vec<f32> = (0..n).map(|i| clear[i] as f32).collect();
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None, id: None };
             let moves = precompute_moves(&grid);
-            let fast = SearchGrid { moves: Some(&moves), ..grid };
+            let fast = SearchGrid { moves: Some(&moves), id: Some(GridId::fresh()), ..grid };
             let (s, g) = (s % n, g % n);
             let mut ws = Workspace::new();
             let a = search(&grid, s, g, &mut ws, None);
@@ -636,7 +654,7 @@ mod tests {
             cost[s] = 1.0;
             cost[g] = 1.0;
             let clearance = vec![f32::INFINITY; w * h];
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None, id: None };
             let r = search(&grid, s, g, &mut Workspace::new(), None);
             match (dijkstra(w, h, &cost, s, g), r) {
                 (None, Err(SearchError::NoPath { .. })) => {}
