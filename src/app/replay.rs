@@ -37,6 +37,7 @@ use crate::nav::depth::{DepthImage, Intrinsics};
 use crate::nav::geom::Pose2;
 use crate::nav::grid::{MapLimits, OccupancyGrid};
 use crate::nav::planner::PlanningMap;
+use crate::nav::slam::mode::SlamEngine;
 use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
 
 /// Width and height of the depth thumbnails the console's depth pane shows.
@@ -870,6 +871,8 @@ struct Accs {
     ang: DiffAcc,
     odom_xy: DiffAcc,
     odom_yaw: DiffAcc,
+    slam_xy: DiffAcc,
+    slam_yaw: DiffAcc,
 }
 
 impl Accs {
@@ -956,8 +959,8 @@ pub fn rerun_config(
     }
 }
 
-/// Re-runs the recorded session at `path` through MORP, the policy stack and the wheel odometry
-/// with `cfg`, and compares with what was recorded.
+/// Re-runs the recorded session at `path` through MORP, the policy stack, the wheel odometry and
+/// SLAM with `cfg`, and compares with what was recorded.
 ///
 /// Per recorded decision (a `/dpoom/state` at log time t): operator actions up to t are applied
 /// first, then the recorded grid of time <= t (the first one before the first decision) becomes
@@ -965,6 +968,13 @@ pub fn rerun_config(
 /// from `cfg`, as on the robot) is decided on with the recorded pose and velocity, and its lanes
 /// and command are compared with the recorded `/dpoom/lanes` at t and the state's command.
 /// Wheel ticks and IMU samples go through [`WheelOdometry`] and are compared with `/odom`.
+///
+/// SLAM ([`SlamEngine`]) starts at the first decision in the recorded mode, from the recorded
+/// pose (localization: in the first recorded grid) and takes the wheels, the IMU and every
+/// decided frame; its `map_from_base` is compared with the recorded pose. The console's SLAM
+/// skips frames while busy and the recorded pose is carried forward by odometry, so this is a
+/// comparison, not a reproduction (a headless recording's pose is the simulator's truth: then it
+/// grades SLAM).
 pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<RerunReport> {
     // Pass 1: the grids (the first is written with the first state, after its decision).
     let mut maps: Vec<(u64, OccupancyGrid)> = Vec::new();
@@ -1010,6 +1020,7 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
         channels: BTreeMap::new(),
     };
     let mut acc = Accs::default();
+    let mut slam: Option<SlamEngine> = None;
     read::scan(
         open()?,
         |m| -> anyhow::Result<()> {
@@ -1042,14 +1053,22 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
                     if let Ok(p) = odometry.push_wheels(&ticks) {
                         odom_rerun.insert(t, p);
                     }
+                    if let Some(e) = slam.as_mut() {
+                        // A rejected sample is skipped, as on the robot.
+                        let _ = e.push_wheels(&ticks);
+                    }
                 }
                 Topic::Imu => {
                     let s: ImuMsg = serde_json::from_slice(m.data).map_err(|e| err(e.to_string()))?;
-                    odometry.push_imu(&ImuSample {
+                    let sample = ImuSample {
                         stamp_s: t as f64 * 1e-9,
                         gyro_radps: s.gyro_radps,
                         accel_mps2: s.accel_mps2,
-                    });
+                    };
+                    odometry.push_imu(&sample);
+                    if let Some(e) = slam.as_mut() {
+                        e.push_imu(&sample);
+                    }
                 }
                 Topic::Odom => {
                     let p: PoseInFrame = serde_json::from_slice(m.data).map_err(|e| err(e.to_string()))?;
@@ -1066,6 +1085,10 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
                     }
                     if let Some(i) = new_map {
                         autonomy.set_planning_map(Some(PlanningMap::new(maps[i].1.clone(), &cfg.planner)));
+                    }
+                    if slam.is_none() {
+                        slam =
+                            Some(start_slam(cfg, &s, maps.first().map(|m| &m.1)).map_err(|e| err(format!("{e:#}")))?);
                     }
                     let (Some((ft, img)), Some((ct, intr))) = (&frame, &calib) else {
                         report.missing_depth += 1;
@@ -1091,6 +1114,16 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
                     first_decision = false;
                     let d = autonomy.decide_state(&df, &state);
                     report.rerun += 1;
+                    if let Some(e) = slam.as_mut() {
+                        let o = e
+                            .push_depth_frame(&df)
+                            .map_err(|e| err(format!("SLAM on the recorded frame: {e}")))?;
+                        acc.slam_xy.push(0.0, o.map_from_base.distance_to(&s.pose));
+                        acc.slam_yaw.push(
+                            0.0,
+                            crate::nav::geom::wrap_angle(o.map_from_base.yaw_rad - s.pose.yaw_rad),
+                        );
+                    }
                     acc.lin.push(s.command.linear_mps, d.cmd.linear_mps);
                     acc.ang.push(s.command.angular_radps, d.cmd.angular_radps);
                     if s.commander != d.commander {
@@ -1125,6 +1158,8 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
         ("cmd_angular_radps", &acc.ang),
         ("odom_xy_m", &acc.odom_xy),
         ("odom_yaw_rad", &acc.odom_yaw),
+        ("slam_xy_m", &acc.slam_xy),
+        ("slam_yaw_rad", &acc.slam_yaw),
     ] {
         report.channels.insert(k.to_string(), d.done());
     }
@@ -1140,6 +1175,26 @@ pub fn rerun(path: &Path, cfg: &Config, config_label: &str) -> anyhow::Result<Re
         );
     }
     Ok(report)
+}
+
+/// The rerun's SLAM, as the session's first decision had it: localization in the first
+/// recorded grid or mapping, from the recorded pose.
+fn start_slam(cfg: &Config, first: &StateRec, map: Option<&OccupancyGrid>) -> anyhow::Result<SlamEngine> {
+    let wheels = WheelGeometry::from_robot(&cfg.robot);
+    let mut params = cfg.slam.clone();
+    params.inline_loop_closure = true;
+    Ok(match (first.slam_mode, map) {
+        (SlamMode::Localization, Some(map)) => SlamEngine::localizing(
+            map,
+            "the recorded map",
+            Some((first.pose, 0.05, 0.03)),
+            params,
+            cfg.localize.clone(),
+            wheels,
+            cfg.sim.seed,
+        )?,
+        _ => SlamEngine::mapping_from(first.pose, params, cfg.localize.clone(), wheels, cfg.sim.seed)?,
+    })
 }
 
 #[cfg(test)]

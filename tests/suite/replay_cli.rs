@@ -213,6 +213,12 @@ fn rerun_on_the_recorded_config_reproduces_lanes_and_commands() {
     let odom = &v["channels"]["odom_xy_m"];
     assert!(odom["n"].as_u64().unwrap() > 100, "{odom}");
     assert!(odom["max_abs"].as_f64().unwrap() <= 1e-6, "{odom}");
+    // SLAM on every recorded frame, graded against the recorded pose (the simulator's truth in
+    // a headless run).
+    let slam = &v["channels"]["slam_xy_m"];
+    assert_eq!(slam["n"].as_u64().unwrap(), decisions, "{slam}");
+    assert!(slam["max_abs"].as_f64().unwrap() < 0.15, "{slam}");
+    assert!(v["channels"]["slam_yaw_rad"]["max_abs"].as_f64().unwrap() < 0.1, "{v}");
 }
 
 #[test]
