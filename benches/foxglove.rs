@@ -13,7 +13,6 @@
 //!   The frames are not paced, so a client that cannot keep up loses messages (printed at the
 //!   end); what is timed is only the recorder side, which never waits for the client.
 
-use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -23,24 +22,15 @@ use dpoom::app::recorder::{synth, Recorder, RecorderParams};
 use dpoom::app::telemetry::{Commander, Telemetry};
 use dpoom::hw::VelocityCommand;
 use dpoom::nav::geom::Pose2;
-use dpoom::nav::grid::{CellState, MapLimits, OccupancyGrid};
+
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
 use tokio_tungstenite::tungstenite::Message;
 
-fn telemetry() -> Telemetry {
-    let mut t = Telemetry::empty("sim");
-    t.goal = Some(Pose2::new(5.0, 2.0, 0.0));
-    t.battery_v = Some(12.1);
-    t.path = Arc::new((0..200).map(|i| Pose2::new(i as f64 * 0.05, 0.0, 0.0)).collect());
-    t.map = Some(Arc::new(OccupancyGrid::new(
-        MapLimits::new(400, 400, 0.05, -10.0, -10.0),
-        CellState::Unknown,
-    )));
-    t.map_revision = 1;
-    t
-}
+#[path = "common/telemetry.rs"]
+mod telemetry_fixture;
+use telemetry_fixture::telemetry;
 
 /// A client on its own thread that subscribes to every channel and reads until the server
 /// closes; returns how many message frames it got.

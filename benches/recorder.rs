@@ -23,24 +23,14 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use dpoom::app::recorder::session::{Backpressure, RecordSink};
 use dpoom::app::recorder::tap::StackTap;
 use dpoom::app::recorder::{synth, Recorder, RecorderParams, SessionMeta};
-use dpoom::app::telemetry::{Commander, Telemetry};
+use dpoom::app::telemetry::Commander;
 use dpoom::config::Config;
 use dpoom::hw::{ImuSample, VelocityCommand, WheelTicks};
 use dpoom::nav::geom::{Point2, Pose2};
-use dpoom::nav::grid::{CellState, MapLimits, OccupancyGrid};
 
-fn telemetry() -> Telemetry {
-    let mut t = Telemetry::empty("sim");
-    t.goal = Some(Pose2::new(5.0, 2.0, 0.0));
-    t.battery_v = Some(12.1);
-    t.path = Arc::new((0..200).map(|i| Pose2::new(i as f64 * 0.05, 0.0, 0.0)).collect());
-    t.map = Some(Arc::new(OccupancyGrid::new(
-        MapLimits::new(400, 400, 0.05, -10.0, -10.0),
-        CellState::Unknown,
-    )));
-    t.map_revision = 1;
-    t
-}
+#[path = "common/telemetry.rs"]
+mod telemetry_fixture;
+use telemetry_fixture::telemetry;
 
 fn control_loop(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("tempdir");

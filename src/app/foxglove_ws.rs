@@ -921,7 +921,7 @@ impl LiveStream {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::app::recorder::tests::check_against;
+    use crate::app::recorder::tests::{check_against, meta};
     use crate::app::recorder::{synth, Recorder, RecorderParams};
     use tokio::net::TcpStream;
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -935,18 +935,6 @@ mod tests {
 
     fn loopback() -> SocketAddr {
         parse_addr("127.0.0.1:0").unwrap()
-    }
-
-    fn meta() -> SessionMeta {
-        SessionMeta {
-            started_unix_s: 1_700_000_000,
-            version: "0.1.0".into(),
-            git_revision: "abc1234".into(),
-            backend: "sim".into(),
-            world: "corridor".into(),
-            config_toml: "[robot]\n".into(),
-            extra: BTreeMap::new(),
-        }
     }
 
     fn start(params: &FoxgloveParams) -> (FoxgloveServer, Events) {

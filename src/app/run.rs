@@ -335,8 +335,7 @@ pub fn start_live_server(
 ) -> anyhow::Result<FoxgloveServer> {
     let meta = live_meta(addr, cfg, params, backend, world);
     let server = FoxgloveServer::start(addr, &ServerInfo::from_session(&meta), &cfg.foxglove, on_event)?;
-    eprintln!("dpoom: streaming to Foxglove on ws://{}", server.local_addr());
-    Ok(server)
+    Ok(announced(server.local_addr(), server))
 }
 
 /// `--foxglove ADDR` for the console, whose recording comes and goes: the server with a
@@ -351,8 +350,13 @@ pub fn start_live_stream(
 ) -> anyhow::Result<LiveStream> {
     let meta = live_meta(addr, cfg, params, backend, world);
     let live = LiveStream::start(addr, &meta, params, &cfg.foxglove, Backpressure::Drop, on_event)?;
-    eprintln!("dpoom: streaming to Foxglove on ws://{}", live.local_addr());
-    Ok(live)
+    Ok(announced(live.local_addr(), live))
+}
+
+/// Says where the stream is (the port actually bound, for `:0`).
+fn announced<T>(bound: std::net::SocketAddr, live: T) -> T {
+    eprintln!("dpoom: streaming to Foxglove on ws://{bound}");
+    live
 }
 
 /// The stream's session metadata, after the warning for an address other machines can reach.

@@ -560,19 +560,24 @@ mod tests {
         assert_eq!(by_key, entries);
     }
 
+    /// A grid with no clearance limit and no precomputed moves.
+    fn unclipped<'a>(w: usize, h: usize, cost: &'a [f32], clearance: &'a [f32], id: Option<GridId>) -> SearchGrid<'a> {
+        SearchGrid {
+            width: w,
+            height: h,
+            cost,
+            clearance,
+            min_clearance: 0.0,
+            moves: None,
+            id,
+        }
+    }
+
     #[test]
     fn workspace_reuse_gives_identical_results() {
         let (w, h, cost) = parse(&["....#.....", ".##.#.###.", ".#..#...#.", ".#.##..#..", "......#..."]);
         let clearance = vec![f32::INFINITY; w * h];
-        let grid = SearchGrid {
-            width: w,
-            height: h,
-            cost: &cost,
-            clearance: &clearance,
-            min_clearance: 0.0,
-            moves: None,
-            id: None,
-        };
+        let grid = unclipped(w, h, &cost, &clearance, None);
         let mut ws = Workspace::new();
         let a = search(&grid, 0, w * h - 1, &mut ws, None).unwrap();
         let _ = search(&grid, 5, 17, &mut ws, None);
@@ -585,15 +590,7 @@ mod tests {
         let (w, h, cost) = parse(&["....#.....", ".##.#.###.", ".#..#...#.", ".#.##..#..", "......#..."]);
         let (_, _, other) = parse(&["..........", "...####...", "...#..#...", "......#...", ".........."]);
         let clearance = vec![f32::INFINITY; w * h];
-        let a = SearchGrid {
-            width: w,
-            height: h,
-            cost: &cost,
-            clearance: &clearance,
-            min_clearance: 0.0,
-            moves: None,
-            id: Some(GridId::fresh()),
-        };
+        let a = unclipped(w, h, &cost, &clearance, Some(GridId::fresh()));
         let b = SearchGrid {
             cost: &other,
             id: Some(GridId::fresh()),

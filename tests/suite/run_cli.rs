@@ -79,8 +79,8 @@ fn bad_config_and_missing_map_exit_non_zero_with_a_message() {
 /// what it sent; a taken port is an error that names it.
 #[test]
 fn foxglove_stream_binds_reports_and_names_a_taken_address() {
-    let out = dpoom()
-        .args([
+    let run = |addr: &str| {
+        let args = [
             "run",
             "--headless",
             "--duration-s",
@@ -88,32 +88,20 @@ fn foxglove_stream_binds_reports_and_names_a_taken_address() {
             "--world",
             "empty",
             "--foxglove",
-            "127.0.0.1:0",
-        ])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+            addr,
+        ];
+        let out = dpoom().args(args).output().unwrap();
+        (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (ok, err) = run("127.0.0.1:0");
+    assert!(ok, "{err}");
     assert!(err.contains("streaming to Foxglove on ws://127.0.0.1:"), "{err}");
     assert!(err.contains("Foxglove stream: 0 connections"), "{err}");
     assert!(!err.contains("not loopback"), "{err}");
 
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
-    let out = dpoom()
-        .args([
-            "run",
-            "--headless",
-            "--duration-s",
-            "2",
-            "--world",
-            "empty",
-            "--foxglove",
-            &addr,
-        ])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    let (ok, err) = run(&addr);
+    assert!(!ok);
     assert!(err.contains(&addr), "the error names the address: {err}");
 }

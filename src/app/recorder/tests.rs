@@ -5,7 +5,8 @@ use super::read::{self, info, recover, replay_poses};
 use super::schema::{schema_json, Topic};
 use super::*;
 
-fn meta() -> SessionMeta {
+/// A session's metadata for tests (also the live stream's tests).
+pub(crate) fn meta() -> SessionMeta {
     SessionMeta {
         started_unix_s: 1_700_000_000,
         version: "0.1.0".into(),

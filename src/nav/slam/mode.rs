@@ -99,15 +99,14 @@ impl SlamEngine {
     ) -> Result<Self, LocalizeError> {
         localize_params.validate()?;
         let slam = SlamSystem::new(slam_params.clone(), wheels)?;
-        Ok(Self {
+        Ok(Self::mapping_with(
+            slam,
+            Pose2::IDENTITY,
             slam_params,
             localize_params,
             wheels,
             seed,
-            base: None,
-            pose: Pose2::IDENTITY,
-            inner: Inner::Mapping { slam: Box::new(slam) },
-        })
+        ))
     }
 
     /// Mapping from scratch with the map frame placed so the robot starts at `map_from_base`
@@ -126,15 +125,33 @@ impl SlamEngine {
             start_session(map_from_base),
             Some(map_from_base),
         )?;
-        Ok(Self {
+        Ok(Self::mapping_with(
+            slam,
+            map_from_base,
+            slam_params,
+            localize_params,
+            wheels,
+            seed,
+        ))
+    }
+
+    fn mapping_with(
+        slam: SlamSystem,
+        pose: Pose2,
+        slam_params: SlamParams,
+        localize_params: LocalizeParams,
+        wheels: WheelGeometry,
+        seed: u64,
+    ) -> Self {
+        Self {
             slam_params,
             localize_params,
             wheels,
             seed,
             base: None,
-            pose: map_from_base,
+            pose,
             inner: Inner::Mapping { slam: Box::new(slam) },
-        })
+        }
     }
 
     /// Localization in a saved map (`origin` names it in errors). `initial` is the operator's
