@@ -16,7 +16,8 @@
 //!    `resample_ess_fraction * N`: low-variance (systematic) resampling, with the number of
 //!    samples chosen by KLD sampling (Fox 2003: enough for the bins the samples occupy), and
 //!    each sample replaced by a uniformly random pose with probability
-//!    `max(0, 1 - w_fast / w_slow)` (AMCL's recovery).
+//!    `max(0, 1 - w_fast / w_slow)` (AMCL's recovery) unless the estimate is tracking (a
+//!    departure from AMCL: kidnapping while tracking is left to the lost detection, step 6).
 //! 4. **Estimate**: the heaviest cluster of particles (the 0.5 m cell with the most weight,
 //!    then the particles near it in position and yaw): weighted mean and covariance, and the
 //!    state (`Tracking` when the cluster holds most of the weight and is tight, `Lost` when the
@@ -559,7 +560,12 @@ impl Localizer {
     fn resample(&mut self) {
         let max_n = self.params.max_particles;
         let min_n = self.params.min_particles;
-        let p_random = if self.w_slow > 0.0 {
+        // Not while tracking: a person filling the view drops the short-term likelihood and
+        // AMCL's rule then scatters particles over the map, some of which fit the person-filled
+        // scan better than the true pose for a few frames (measured in the console: the reported
+        // pose jumped 2.9 m for three frames while turning to face someone). A robot that is
+        // really lost fails the fit check below and restarts global localization.
+        let p_random = if self.w_slow > 0.0 && self.estimate.state != LocalizationState::Tracking {
             (1.0 - self.w_fast / self.w_slow).max(0.0)
         } else {
             0.0
