@@ -77,7 +77,8 @@ finish()
     let on = states.iter().position(|s| s.estop).expect("the e-stop was engaged");
     let off = on + states[on..].iter().position(|s| !s.estop).expect("and released");
     let moved = truth(with_goal).distance_to(&truth(on));
-    assert!(moved > 0.3, "the robot drove {moved:.2} m before the e-stop");
+    // (About 0.8 m on an idle machine; simulated time falls behind the wall clock under load.)
+    assert!(moved > 0.15, "the robot drove {moved:.2} m before the e-stop");
     let (t_on, t_off) = (states[on].stamp_s, states[off].stamp_s);
     // 2.5 s of wall time; simulated time runs slower when the machine is loaded.
     assert!(t_off - t_on > 1.0, "held for {:.2} s", t_off - t_on);
