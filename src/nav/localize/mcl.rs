@@ -642,7 +642,13 @@ impl Localizer {
             e.1 += w * p.x_m;
             e.2 += w * p.y_m;
         }
-        let Some((_, &(cw, cx, cy))) = cells.iter().max_by(|a, b| a.1 .0.total_cmp(&b.1 .0)) else {
+        // Ties (common: after resampling every particle weighs the same, so cells tie on
+        // counts) go to the lowest cell, not to the hash map's per-instance iteration order,
+        // so a seed reproduces a run.
+        let heaviest = cells
+            .iter()
+            .max_by(|a, b| a.1 .0.total_cmp(&b.1 .0).then_with(|| b.0.cmp(a.0)));
+        let Some((_, &(cw, cx, cy))) = heaviest else {
             return;
         };
         let (cx, cy) = (cx / cw.max(1e-300), cy / cw.max(1e-300));
@@ -1040,6 +1046,22 @@ pub(crate) mod tests {
         // recovery can win before the explicit trigger fires.
         let k = recovered.expect("not recovered within 15 s");
         assert!(k <= 100, "recovered after {k} scans (lost seen: {saw_lost})");
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_estimates_from_global_localization() {
+        let grid = room_map();
+        let truth = route();
+        let run = || {
+            let mut l = localizer(&grid, params(), 11);
+            l.start_global();
+            drive(&mut l, &grid, &truth[..60], 5)
+                .into_iter()
+                .map(|(e, _)| (e.pose.x_m.to_bits(), e.pose.y_m.to_bits(), e.state))
+                .collect::<Vec<_>>()
+        };
+        // Each localizer has its own hash maps (their iteration orders differ).
+        assert_eq!(run(), run());
     }
 
     #[test]
