@@ -6,12 +6,10 @@ mod common;
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dpoom::config::RobotConfig;
-use dpoom::hw::VelocityCommand;
 use dpoom::nav::depth::Intrinsics;
-use dpoom::nav::geom::Point2;
 use dpoom::nav::morp::{compat, DenseScanner, MorpOutput, MorpParams, MorpScanner};
 use dpoom::nav::policy::rb::{MorpRb, RbParams};
-use dpoom::nav::policy::{LocalPolicy, PolicyInput};
+use dpoom::nav::policy::LocalPolicy;
 
 fn benches(c: &mut Criterion) {
     let (intr, mount) = common::d435_848x480();
@@ -38,13 +36,7 @@ fn benches(c: &mut Criterion) {
 
     scanner.scan(&img, &mut out).unwrap();
     let mut rb = MorpRb::new(RbParams::default(), RobotConfig::default()).unwrap();
-    let input = PolicyInput {
-        lanes: &out.lanes,
-        goal_in_robot: Point2::new(4.0, 1.0),
-        velocity_now: VelocityCommand::new(0.2, 0.0),
-        last_command: VelocityCommand::new(0.2, 0.0),
-        dt_s: 0.033,
-    };
+    let input = common::rb_input(&out.lanes);
     c.bench_function("morp_rb_decide", |b| b.iter(|| rb.decide(black_box(&input))));
 }
 

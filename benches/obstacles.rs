@@ -7,12 +7,11 @@ mod common;
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dpoom::config::RobotConfig;
-use dpoom::hw::VelocityCommand;
-use dpoom::nav::geom::{Point2, Pose2};
+use dpoom::nav::geom::Pose2;
 use dpoom::nav::morp::{MorpOutput, MorpParams, MorpScanner};
 use dpoom::nav::obstacles::{ObstacleParams, ObstaclePipeline, VoxelDetector};
 use dpoom::nav::policy::rb::{MorpRb, RbParams};
-use dpoom::nav::policy::{LocalPolicy, PolicyInput};
+use dpoom::nav::policy::LocalPolicy;
 
 fn benches(c: &mut Criterion) {
     let (intr, mount) = common::d435_848x480();
@@ -44,14 +43,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("morp_rb_scan_and_decide_848x480", |b| {
         b.iter(|| {
             scanner.scan(black_box(&img), &mut out).unwrap();
-            let input = PolicyInput {
-                lanes: &out.lanes,
-                goal_in_robot: Point2::new(4.0, 1.0),
-                velocity_now: VelocityCommand::new(0.2, 0.0),
-                last_command: VelocityCommand::new(0.2, 0.0),
-                dt_s: 0.033,
-            };
-            rb.decide(black_box(&input))
+            rb.decide(black_box(&common::rb_input(&out.lanes)))
         })
     });
 }

@@ -32,3 +32,16 @@ pub fn render(intr: &Intrinsics, mount: &CameraMount) -> DepthImage {
     }
     img
 }
+
+/// MORP-RB's input for the benchmark decision: the goal 4 m ahead and 1 m left, driving straight
+/// at 0.2 m/s, one 30 Hz frame since the last decision.
+pub fn rb_input(lanes: &[dpoom::nav::morp::LaneResult]) -> dpoom::nav::policy::PolicyInput<'_> {
+    use dpoom::hw::VelocityCommand;
+    dpoom::nav::policy::PolicyInput {
+        lanes,
+        goal_in_robot: dpoom::nav::geom::Point2::new(4.0, 1.0),
+        velocity_now: VelocityCommand::new(0.2, 0.0),
+        last_command: VelocityCommand::new(0.2, 0.0),
+        dt_s: 0.033,
+    }
+}
