@@ -83,7 +83,7 @@ impl Default for RobotBackendParams {
 }
 
 /// What the backend reports besides the data: the camera's and the wheels' health.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RobotStatus {
     /// Frames are arriving (false from a camera error until the next frame).
     pub camera_ok: bool,
@@ -299,12 +299,9 @@ pub struct RobotRunSummary {
     pub goal: Option<[f64; 2]>,
     pub goal_reached: bool,
     pub battery_v: Option<f64>,
-    pub camera_dropouts: u64,
-    pub camera_recoveries: u64,
-    pub camera_error: Option<String>,
-    /// Wheel-loop cycles in which the robot was held stopped (e-stop, stale command, camera lost).
-    pub stopped_cycles: u64,
-    pub cycles: u64,
+    /// The backend's final status: camera health, drive fault, stopped and total wheel cycles.
+    #[serde(flatten)]
+    pub status: RobotStatus,
     pub sensor_drops: u64,
     /// Why the run ended early, if it did (a drive fault, Ctrl-C).
     pub ended_by: Option<String>,
@@ -436,11 +433,7 @@ where
         goal: goal.map(|g| [g.x_m, g.y_m]),
         goal_reached,
         battery_v: shared.battery_v(),
-        camera_dropouts: st.camera_dropouts,
-        camera_recoveries: st.camera_recoveries,
-        camera_error: st.camera_error,
-        stopped_cycles: st.stopped_cycles,
-        cycles: st.cycles,
+        status: st,
         sensor_drops: shared.sensor_drops.load(Ordering::Relaxed),
         ended_by,
     })
@@ -599,9 +592,10 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
         );
         println!(
             "camera lost {} times, back {} times{}",
-            summary.camera_dropouts,
-            summary.camera_recoveries,
+            summary.status.camera_dropouts,
+            summary.status.camera_recoveries,
             summary
+                .status
                 .camera_error
                 .as_deref()
                 .map(|e| format!(" (last: {e})"))
@@ -991,7 +985,7 @@ mod tests {
         assert!(s.frames >= 6 && s.decisions >= 6 && s.decisions <= s.frames, "{s:?}");
         assert!(s.ended_by.is_none() && !s.goal_reached, "{s:?}");
         assert!(s.battery_v.is_some_and(|v| (v - 12.0).abs() < 0.05), "{s:?}");
-        assert!(s.wall_s >= 0.4 && s.cycles > 10, "{s:?}");
+        assert!(s.wall_s >= 0.4 && s.status.cycles > 10, "{s:?}");
         let b = bus.lock().unwrap();
         for id in [1, 2] {
             assert_eq!(b.motor(id).unwrap().goal_velocity(), 0);

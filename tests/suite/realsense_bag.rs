@@ -272,8 +272,11 @@ fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_en
     )
     .unwrap();
     assert!(s.frames >= 20 && s.decisions >= 10, "{s:?}");
-    assert!(s.camera_dropouts >= 1, "the end of the recording is a dropout: {s:?}");
-    assert!(s.stopped_cycles > 0 && s.ended_by.is_none(), "{s:?}");
+    assert!(
+        s.status.camera_dropouts >= 1,
+        "the end of the recording is a dropout: {s:?}"
+    );
+    assert!(s.status.stopped_cycles > 0 && s.ended_by.is_none(), "{s:?}");
     let b = bus.lock().unwrap();
     assert!(!b.motor(1).unwrap().torque_on() && b.motor(1).unwrap().goal_velocity() == 0);
 }
