@@ -648,6 +648,19 @@ mod tests {
         last_frame_s: f64,
     }
 
+    impl FakeCamera {
+        /// A healthy camera, and the switch that makes it lose and regain its frames.
+        fn new(clock: WallClock) -> (Self, Arc<AtomicBool>) {
+            let healthy = Arc::new(AtomicBool::new(true));
+            let camera = Self {
+                healthy: healthy.clone(),
+                clock,
+                last_frame_s: f64::NEG_INFINITY,
+            };
+            (camera, healthy)
+        }
+    }
+
     impl DepthCamera for FakeCamera {
         fn intrinsics(&self) -> Intrinsics {
             Intrinsics::from_fov(8, 6, 1.5, 1.0)
@@ -759,12 +772,7 @@ mod tests {
     fn the_console_backend_drives_the_wheels_and_logs_the_camera_going_and_coming_back() {
         let clock = WallClock::new();
         let (bus, _, drive) = emulated_wheel_drive(clock).unwrap();
-        let healthy = Arc::new(AtomicBool::new(true));
-        let camera = FakeCamera {
-            healthy: healthy.clone(),
-            clock,
-            last_frame_s: f64::NEG_INFINITY,
-        };
+        let (camera, healthy) = FakeCamera::new(clock);
         let (log_tx, mut log_rx) = mpsc::channel(16);
         let params = RobotBackendParams {
             drive_period_s: 0.005,
@@ -831,12 +839,7 @@ mod tests {
             ..Default::default()
         };
         let drive = DynamixelDrive::open(port, &dxl, &RobotConfig::default(), Box::new(clock)).unwrap();
-        let healthy = Arc::new(AtomicBool::new(true));
-        let camera = FakeCamera {
-            healthy: healthy.clone(),
-            clock,
-            last_frame_s: f64::NEG_INFINITY,
-        };
+        let (camera, healthy) = FakeCamera::new(clock);
         let shared = Arc::new(Shared::default());
         let Harness {
             cmd_tx,
@@ -922,11 +925,7 @@ mod tests {
     fn the_e_stop_holds_the_wheels_and_a_dead_bus_ends_the_backend_with_an_error() {
         let clock = WallClock::new();
         let (bus, unplug, drive) = emulated_wheel_drive(clock).unwrap();
-        let camera = FakeCamera {
-            healthy: Arc::new(AtomicBool::new(true)),
-            clock,
-            last_frame_s: f64::NEG_INFINITY,
-        };
+        let (camera, _) = FakeCamera::new(clock);
         let shared = Arc::new(Shared::default());
         shared.estop.store(true, Ordering::SeqCst);
         let Harness {
@@ -957,11 +956,7 @@ mod tests {
     fn a_headless_run_decides_on_frames_and_ends_with_the_wheels_stopped_and_torque_off() {
         let clock = WallClock::new();
         let (bus, _, drive) = emulated_wheel_drive(clock).unwrap();
-        let camera = FakeCamera {
-            healthy: Arc::new(AtomicBool::new(true)),
-            clock,
-            last_frame_s: f64::NEG_INFINITY,
-        };
+        let (camera, _) = FakeCamera::new(clock);
         let params = RobotBackendParams {
             drive_period_s: 0.005,
             ..Default::default()

@@ -564,6 +564,9 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, mut recording: R
     let mut fault: Option<String> = None;
     let mut sinks = Sinks::default();
     let mut path_poses = PathPoses::default();
+    // SLAM's input drops already reported (a full queue: SLAM has fallen far behind), and when;
+    // at most one line every 5 s.
+    let (mut slam_drops_seen, mut slam_drops_logged_s) = (0, f64::NEG_INFINITY);
     let mut pose = PoseSource::new(&cfg, initial, slam_rx.borrow_and_update().clone());
     if let Some(p) = pose.on_slam(slam_rx.borrow().clone()) {
         autonomy
@@ -634,6 +637,12 @@ async fn control_task(cfg: Config, mut w: Wiring, stack: Stack, mut recording: R
                     if publish {
                         last_publish_s = now;
                         ui_rate.tick(now);
+                        let drops = slam.drops();
+                        if drops > slam_drops_seen && now - slam_drops_logged_s >= 5.0 {
+                            let text = format!("SLAM's queue is full: {drops} samples dropped so far");
+                            (slam_drops_seen, slam_drops_logged_s) = (drops, now);
+                            log_line(&w, &mut sinks, now, LogLevel::Warn, text);
+                        }
                     }
                     let rates = vec![
                         camera_rate.snapshot(now),

@@ -95,11 +95,6 @@ impl PoseExtrapolator {
         self.map_from_odom.compose(&odom_now)
     }
 
-    /// The current `map_from_odom` correction (the `map -> odom` transform).
-    pub fn map_from_odom(&self) -> Pose2 {
-        self.map_from_odom
-    }
-
     /// The stamp of the newest SLAM answer taken.
     pub fn corrected_s(&self) -> Option<f64> {
         self.corrected_s
