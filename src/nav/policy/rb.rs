@@ -279,6 +279,30 @@ impl MorpRb {
     }
 }
 
+impl MorpRb {
+    /// Goal seeking: the original's gentle proportional turn (`seek_max_radps` at a 90-degree
+    /// heading error), but never less curvature than the arc through the goal (pure pursuit,
+    /// `2 sin(bearing) / distance`, a goal behind counting as 90 degrees). The gentle gain alone
+    /// has a turning circle of `v / w` (1.3 m at 0.26 m/s): a goal nearer than that on the side
+    /// stays outside it forever, and the robot orbits it until the timeout (paper-static world
+    /// 8 did exactly this). Where that arc needs more than `turn_radps`, the robot slows down
+    /// to fly it instead of turning harder.
+    fn seek(&self, lanes: &[LaneResult], distance_m: f64, bearing_rad: f64) -> VelocityCommand {
+        let p = &self.params;
+        let v = self.speed_for(lanes);
+        let gentle_radps = p.seek_max_radps * (bearing_rad / std::f64::consts::FRAC_PI_2).clamp(-1.0, 1.0);
+        let curvature_per_m = 2.0 * bearing_rad.abs().min(std::f64::consts::FRAC_PI_2).sin() / distance_m.max(1e-6);
+        let arc_radps = (v * curvature_per_m).copysign(bearing_rad);
+        if arc_radps.abs() <= gentle_radps.abs() {
+            return VelocityCommand::new(v, gentle_radps);
+        }
+        if arc_radps.abs() <= p.turn_radps {
+            return VelocityCommand::new(v, arc_radps);
+        }
+        VelocityCommand::new(p.turn_radps / curvature_per_m, p.turn_radps.copysign(bearing_rad))
+    }
+}
+
 impl LocalPolicy for MorpRb {
     fn name(&self) -> &'static str {
         "morp-rb"
@@ -295,10 +319,7 @@ impl LocalPolicy for MorpRb {
         };
         let wanted = match action {
             RbAction::GoalReached | RbAction::NoLanes => VelocityCommand::STOP,
-            RbAction::SeekGoal => {
-                let w = p.seek_max_radps * (bearing / std::f64::consts::FRAC_PI_2).clamp(-1.0, 1.0);
-                VelocityCommand::new(self.speed_for(input.lanes), w)
-            }
+            RbAction::SeekGoal => self.seek(input.lanes, g.x.hypot(g.y), bearing),
             RbAction::Corridor => VelocityCommand::new(self.speed_for(input.lanes), 0.0),
             RbAction::Curve(side) => {
                 let v = self.speed_for(input.lanes).min(p.cruise_mps * p.curve_speed_fraction);
@@ -450,15 +471,67 @@ mod tests {
             (c.linear_mps - 0.26).abs() < 1e-12 && c.angular_radps.abs() < 1e-12,
             "{c:?}"
         );
-        // 45 degrees left -> half the gain, turning left.
-        let c = decide(&mut p, &free, (2.0, 2.0));
+        // 45 degrees left and far -> half the gentle gain, turning left.
+        let c = decide(&mut p, &free, (20.0, 20.0));
         assert!((c.angular_radps - 0.1).abs() < 1e-9, "{c:?}");
+        // 45 degrees left and near: the arc through the goal, 2 sin(45 deg) / 2.83 m = 0.5 /m.
+        let c = decide(&mut p, &free, (2.0, 2.0));
+        assert!((c.angular_radps - 0.26 * 0.5).abs() < 1e-9, "{c:?}");
+        // Beside the robot, 0.5 m away: that arc needs 4 /m, more than the turn rate allows at
+        // cruise, so the robot slows down to fly it.
+        let c = decide(&mut p, &free, (0.0, -0.5));
+        let turn = 25f64.to_radians();
+        assert!((c.angular_radps + turn).abs() < 1e-9, "{c:?}");
+        assert!((c.linear_mps - turn / 4.0).abs() < 1e-9, "{c:?}");
         // Directly behind, slightly right: saturates to the right, never flips sign by wrap.
         let c = decide(&mut p, &free, (-3.0, -0.01));
         assert!((c.angular_radps + 0.2).abs() < 1e-9, "{c:?}");
         let c = decide(&mut p, &free, (0.1, 0.1));
         assert_eq!(c, VelocityCommand::STOP);
         assert_eq!(p.last_action(), Some(RbAction::GoalReached));
+    }
+
+    /// Drives a unicycle with the policy's commands on free lanes until it is within the goal
+    /// tolerance; returns the time it took, or `None` after `limit_s`.
+    fn time_to_reach(goal_in_start: (f64, f64), limit_s: f64) -> Option<f64> {
+        let mut p = rb();
+        let free = lanes([F; 7]);
+        let (mut x, mut y, mut yaw, mut last) = (0.0f64, 0.0f64, 0.0f64, VelocityCommand::STOP);
+        let dt = 1.0 / 30.0;
+        let mut t = 0.0;
+        while t < limit_s {
+            let (dx, dy) = (goal_in_start.0 - x, goal_in_start.1 - y);
+            let goal = Point2::new(yaw.cos() * dx + yaw.sin() * dy, -yaw.sin() * dx + yaw.cos() * dy);
+            let input = PolicyInput {
+                lanes: &free,
+                goal_in_robot: goal,
+                velocity_now: last,
+                last_command: last,
+                dt_s: dt,
+            };
+            let c = p.decide(&input);
+            if p.last_action() == Some(RbAction::GoalReached) {
+                return Some(t);
+            }
+            x += c.linear_mps * yaw.cos() * dt;
+            y += c.linear_mps * yaw.sin() * dt;
+            yaw += c.angular_radps * dt;
+            last = c;
+            t += dt;
+        }
+        None
+    }
+
+    #[test]
+    fn goal_seeking_reaches_a_goal_beside_the_robot_instead_of_orbiting_it() {
+        // With the gentle gain alone (0.2 rad/s at 90 degrees, a 1.3 m turning circle at cruise)
+        // these goals are orbited until the timeout.
+        for goal in [(0.0, 0.8), (0.3, -0.7), (-0.5, 0.6), (1.0, 1.0)] {
+            let t = time_to_reach(goal, 60.0);
+            assert!(t.is_some_and(|t| t < 15.0), "goal {goal:?}: {t:?}");
+        }
+        // A goal far ahead is still reached on the gentle gain.
+        assert!(time_to_reach((8.0, 2.0), 60.0).is_some());
     }
 
     #[test]
