@@ -7,6 +7,7 @@
 //! shared by all policies.
 
 pub mod il;
+pub mod memory;
 pub mod rb;
 
 use crate::config::RobotConfig;

@@ -32,6 +32,21 @@
 //! - The paper's "slow down near obstacles" has no code counterpart in the original RB: here the
 //!   forward speed scales down with the nearest dead-end among the lanes the robot's body covers.
 //!
+//!
+//! Beyond the paper (each found failing in the benchmark's paper-static suite):
+//! - Goal seeking never curves less than the arc through the goal (see `MorpRb::seek`): the
+//!   original gain alone orbits a goal nearer than its 1.3 m turning circle.
+//! - An in-place rotation keeps its direction until the robot drives on: a rotation that
+//!   brings a second obstacle into view no longer flips back towards the first, which had the
+//!   robot dither between two cubes until it touched one.
+//! - A short-term obstacle memory ([`super::memory`], `memory_*` parameters): the lanes see
+//!   only a strip as wide as the robot from about 0.3 m ahead, so an obstacle the robot turned
+//!   away from, or crept up to, was forgotten. Remembered dead-ends keep a lane blocked while
+//!   they are in the blind zone, and a forward command whose next `memory_arc_m` would touch a
+//!   remembered point beside the robot is bent (half the turn, straight, the other way) or,
+//!   if no arc is clear, becomes an in-place rotation ([`RbAction::Remembered`]).
+//!   `memory_s = 0` gives the paper's memoryless policy.
+//!
 //! Units: the original's easyGo degree/radian mix-ups are not reproduced; speeds are m/s and
 //! rad/s (0.26 m/s cruise, 25 deg/s turns, 0.2 rad/s goal-seeking gain as in the original).
 
@@ -42,6 +57,7 @@ use crate::config::{check_range, ConfigError, RobotConfig};
 use crate::hw::VelocityCommand;
 use crate::nav::geom::wrap_angle;
 use crate::nav::morp::{LaneResult, LaneStop};
+use crate::nav::policy::memory::{lane_half_width, Footprint, LaneView, ObstacleMemory};
 
 /// MORP-RB tuning.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -66,6 +82,21 @@ pub struct RbParams {
     /// Clearance the corridor rule demands on each side of the robot, meters, beyond its width,
     /// against the narrowest gap the blocked lanes allow (see [`classify`]).
     pub corridor_margin_m: f64,
+    /// How long the obstacle memory keeps a dead-end the lanes no longer see, seconds
+    /// (0 = no memory: the lane logic sees only the current frame, as in the paper).
+    pub memory_s: f64,
+    /// The nearest floor the lanes can see, meters ahead of the axle: remembered points nearer
+    /// than this are in the camera's blind zone, and a free lane does not clear them. DPoom's
+    /// D435i at 0.126 m with 58 degrees vertical field of view first sees the floor at about
+    /// 0.3 m.
+    pub memory_blind_m: f64,
+    /// Dead-ends farther than this are not remembered, and remembered points farther than this
+    /// are forgotten, meters.
+    pub memory_range_m: f64,
+    /// How far ahead a forward command's arc is checked against remembered points, meters.
+    pub memory_arc_m: f64,
+    /// Clearance the arc check demands around the footprint, meters.
+    pub memory_margin_m: f64,
 }
 
 impl Default for RbParams {
@@ -80,6 +111,11 @@ impl Default for RbParams {
             curve_speed_fraction: 0.5,
             goal_tolerance_m: 0.3,
             corridor_margin_m: 0.03,
+            memory_s: 5.0,
+            memory_blind_m: 0.4,
+            memory_range_m: 1.5,
+            memory_arc_m: 0.5,
+            memory_margin_m: 0.03,
         }
     }
 }
@@ -100,6 +136,11 @@ impl RbParams {
         check_range("rb.curve_speed_fraction", self.curve_speed_fraction, 0.0, 1.0)?;
         check_range("rb.goal_tolerance_m", self.goal_tolerance_m, 0.01, 10.0)?;
         check_range("rb.corridor_margin_m", self.corridor_margin_m, 0.0, 1.0)?;
+        check_range("rb.memory_s", self.memory_s, 0.0, 60.0)?;
+        check_range("rb.memory_blind_m", self.memory_blind_m, 0.0, 5.0)?;
+        check_range("rb.memory_range_m", self.memory_range_m, 0.1, 20.0)?;
+        check_range("rb.memory_arc_m", self.memory_arc_m, 0.0, 5.0)?;
+        check_range("rb.memory_margin_m", self.memory_margin_m, 0.0, 1.0)?;
         Ok(())
     }
 }
@@ -135,6 +176,9 @@ pub enum RbAction {
     Rotate(Side),
     /// Every lane blocked: rotate in place (original 4, GO BACK).
     BoxedIn,
+    /// The lanes are clear, but every forward arc would run into a remembered obstacle beside
+    /// the robot: rotate in place, the way the wanted command turned.
+    Remembered(Side),
     /// Centre free but between obstacles on both sides with too narrow a gap to pass: rotate
     /// in place, away from the nearer one unless already rotating.
     NarrowGap(Side),
@@ -230,6 +274,9 @@ pub struct MorpRb {
     robot: RobotConfig,
     last_rotation: Option<Side>,
     last_action: Option<RbAction>,
+    memory: ObstacleMemory,
+    /// The lanes with remembered obstacles folded in (reused buffer).
+    seen: Vec<LaneResult>,
 }
 
 impl MorpRb {
@@ -241,6 +288,8 @@ impl MorpRb {
             robot,
             last_rotation: None,
             last_action: None,
+            memory: ObstacleMemory::default(),
+            seen: Vec::new(),
         })
     }
 
@@ -280,6 +329,59 @@ impl MorpRb {
 }
 
 impl MorpRb {
+    /// Updates the obstacle memory with this decision's motion and lanes, and writes into
+    /// `seen` the lanes as the lane logic should see them: a lane whose strip holds a
+    /// remembered point nearer than its own dead-end ends there (the obstacle is in the blind
+    /// zone just ahead, or the lane sees past it through a gap in the frame).
+    fn remember(&mut self, input: &PolicyInput, seen: &mut Vec<LaneResult>) {
+        let p = &self.params;
+        seen.clear();
+        seen.extend_from_slice(input.lanes);
+        if p.memory_s <= 0.0 {
+            self.memory.clear();
+            return;
+        }
+        let v = input.velocity_now;
+        self.memory
+            .advance(v.linear_mps, v.angular_radps, input.dt_s, p.memory_s, p.memory_range_m);
+        self.memory.observe(input.lanes, p.memory_blind_m, p.memory_range_m);
+        let half = lane_half_width(input.lanes);
+        for lane in seen.iter_mut() {
+            let Some(r) = self.memory.nearest_in_lane(lane, half) else {
+                continue;
+            };
+            if lane.dead_end.reason == LaneStop::Free || r < lane.dead_end.range_m {
+                lane.dead_end.range_m = r;
+                lane.dead_end.lateral_m = lane.offset_m;
+                lane.dead_end.reason = LaneStop::ObstacleRising;
+            }
+        }
+    }
+
+    /// `wanted` if it does not move forward or its arc is clear of remembered obstacles;
+    /// otherwise the same speed on the first clear arc of half the turn, straight, then the
+    /// opposite turns; `None` when no forward arc is clear.
+    fn clear_of_memory(&self, wanted: VelocityCommand, view: &LaneView) -> Option<VelocityCommand> {
+        let p = &self.params;
+        let v = wanted.linear_mps;
+        if p.memory_s <= 0.0 || v <= 1e-6 || self.memory.points().is_empty() {
+            return Some(wanted);
+        }
+        let fp = Footprint {
+            length_m: self.robot.footprint_length_m,
+            width_m: self.robot.footprint_width_m,
+            offset_x_m: self.robot.footprint_offset_x_m,
+        };
+        let w = wanted.angular_radps;
+        [w, 0.5 * w, 0.0, -0.5 * w, -w, p.turn_radps, -p.turn_radps]
+            .into_iter()
+            .find(|&w| {
+                self.memory
+                    .arc_is_clear(&fp, view, p.memory_margin_m, w / v, p.memory_arc_m, 0.1)
+            })
+            .map(|w| VelocityCommand::new(v, w))
+    }
+
     /// Goal seeking: the original's gentle proportional turn (`seek_max_radps` at a 90-degree
     /// heading error), but never less curvature than the arc through the goal (pure pursuit,
     /// `2 sin(bearing) / distance`, a goal behind counting as 90 degrees). The gentle gain alone
@@ -309,23 +411,29 @@ impl LocalPolicy for MorpRb {
     }
 
     fn decide(&mut self, input: &PolicyInput) -> VelocityCommand {
+        let mut seen = std::mem::take(&mut self.seen);
+        self.remember(input, &mut seen);
         let p = &self.params;
+        let lanes = &seen[..];
         let g = input.goal_in_robot;
         let bearing = wrap_angle(g.y.atan2(g.x));
-        let action = if g.x.hypot(g.y) <= p.goal_tolerance_m || !(g.x.is_finite() && g.y.is_finite()) {
+        let mut action = if g.x.hypot(g.y) <= p.goal_tolerance_m || !(g.x.is_finite() && g.y.is_finite()) {
             RbAction::GoalReached
         } else {
-            classify(input.lanes, p, bearing, self.robot.footprint_width_m)
+            classify(lanes, p, bearing, self.robot.footprint_width_m)
         };
         let wanted = match action {
             RbAction::GoalReached | RbAction::NoLanes => VelocityCommand::STOP,
-            RbAction::SeekGoal => self.seek(input.lanes, g.x.hypot(g.y), bearing),
-            RbAction::Corridor => VelocityCommand::new(self.speed_for(input.lanes), 0.0),
+            RbAction::SeekGoal => self.seek(lanes, g.x.hypot(g.y), bearing),
+            RbAction::Corridor => VelocityCommand::new(self.speed_for(lanes), 0.0),
             RbAction::Curve(side) => {
-                let v = self.speed_for(input.lanes).min(p.cruise_mps * p.curve_speed_fraction);
+                let v = self.speed_for(lanes).min(p.cruise_mps * p.curve_speed_fraction);
                 VelocityCommand::new(v, side.sign() * p.turn_radps)
             }
-            RbAction::Rotate(side) => VelocityCommand::new(0.0, side.sign() * p.turn_radps),
+            RbAction::Rotate(side) => {
+                let side = self.last_rotation.unwrap_or(side);
+                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
+            }
             RbAction::BoxedIn => {
                 let side = self.last_rotation.unwrap_or(goal_side(bearing));
                 VelocityCommand::new(0.0, side.sign() * p.turn_radps)
@@ -334,11 +442,27 @@ impl LocalPolicy for MorpRb {
                 let side = self.last_rotation.unwrap_or(away);
                 VelocityCommand::new(0.0, side.sign() * p.turn_radps)
             }
+            RbAction::Remembered(side) => VelocityCommand::new(0.0, side.sign() * p.turn_radps),
         };
+        let view = LaneView::of(input.lanes, p.memory_blind_m);
+        let wanted = match self.clear_of_memory(wanted, &view) {
+            Some(c) => c,
+            None => {
+                let side = self.last_rotation.unwrap_or(if wanted.angular_radps >= 0.0 {
+                    Side::Left
+                } else {
+                    Side::Right
+                });
+                action = RbAction::Remembered(side);
+                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
+            }
+        };
+        self.seen = seen;
         self.last_rotation = match action {
-            RbAction::Rotate(s) => Some(s),
+            RbAction::Rotate(s) => Some(self.last_rotation.unwrap_or(s)),
             RbAction::BoxedIn => Some(self.last_rotation.unwrap_or(goal_side(bearing))),
             RbAction::NarrowGap(away) => Some(self.last_rotation.unwrap_or(away)),
+            RbAction::Remembered(s) => Some(s),
             _ => None,
         };
         self.last_action = Some(action);
@@ -348,6 +472,7 @@ impl LocalPolicy for MorpRb {
     fn reset(&mut self) {
         self.last_rotation = None;
         self.last_action = None;
+        self.memory.clear();
     }
 }
 
@@ -356,6 +481,7 @@ mod tests {
     use super::*;
     use crate::nav::geom::Point2;
     use crate::nav::morp::DeadEnd;
+    use crate::nav::policy::memory::{Footprint, LaneView, ObstacleMemory};
 
     /// 7 lanes at 0.09 m spacing; `blocked[k]` puts an obstacle 0.5 m ahead in lane k.
     fn lanes(blocked: [bool; 7]) -> Vec<LaneResult> {
@@ -365,7 +491,7 @@ mod tests {
                 dead_end: if blocked[k] {
                     DeadEnd {
                         range_m: 0.5,
-                        lateral_m: 0.0,
+                        lateral_m: (3.0 - k as f64) * 0.09,
                         row: Some(300),
                         reason: LaneStop::ObstacleRising,
                         ground_samples: 5,
@@ -373,7 +499,7 @@ mod tests {
                 } else {
                     DeadEnd {
                         range_m: 3.0,
-                        lateral_m: 0.0,
+                        lateral_m: (3.0 - k as f64) * 0.09,
                         row: Some(250),
                         reason: LaneStop::Free,
                         ground_samples: 50,
@@ -555,6 +681,121 @@ mod tests {
         let c = decide(&mut p, &lanes([T; 7]), (3.0, 1.0));
         assert!(c.angular_radps > 0.0, "{c:?}");
         assert_eq!(p.name(), "morp-rb");
+    }
+
+    /// One decision with the robot moving at `v` (m/s, rad/s) for `dt` since the last one.
+    fn step(rb: &mut MorpRb, l: &[LaneResult], goal: (f64, f64), v: (f64, f64), dt: f64) -> VelocityCommand {
+        let now = VelocityCommand::new(v.0, v.1);
+        rb.decide(&PolicyInput {
+            lanes: l,
+            goal_in_robot: Point2::new(goal.0, goal.1),
+            velocity_now: now,
+            last_command: now,
+            dt_s: dt,
+        })
+    }
+
+    fn no_memory() -> MorpRb {
+        let p = RbParams {
+            memory_s: 0.0,
+            ..RbParams::default()
+        };
+        MorpRb::new(p, RobotConfig::default()).unwrap()
+    }
+
+    /// The centre three lanes blocked at `range_m`.
+    fn wall_ahead(range_m: f64) -> Vec<LaneResult> {
+        let mut l = lanes([F; 7]);
+        for lane in &mut l[2..5] {
+            lane.dead_end.range_m = range_m;
+            lane.dead_end.reason = LaneStop::ObstacleRising;
+        }
+        l
+    }
+
+    #[test]
+    fn an_obstacle_in_the_blind_zone_stays_blocked() {
+        // An obstacle 0.5 m ahead; the robot creeps 0.2 m closer and it drops below the lanes'
+        // first visible floor (0.4 m): the frame now reads free.
+        for (mut p, remembers) in [(rb(), true), (no_memory(), false)] {
+            step(&mut p, &wall_ahead(0.5), (3.0, 0.0), (0.0, 0.0), 1.0 / 30.0);
+            let c = step(&mut p, &lanes([F; 7]), (3.0, 0.0), (0.1, 0.0), 2.0);
+            if remembers {
+                assert_eq!(c.linear_mps, 0.0, "{c:?}");
+                assert!(
+                    matches!(p.last_action(), Some(RbAction::Rotate(_))),
+                    "{:?}",
+                    p.last_action()
+                );
+            } else {
+                assert!(c.linear_mps > 0.0 && p.last_action() == Some(RbAction::SeekGoal));
+            }
+        }
+        // The same free frame with the obstacle still 0.3 m away but seen through (the lane sees
+        // floor to 3 m where the point was 0.45 m ahead): a person who left is forgotten.
+        let mut p = rb();
+        step(&mut p, &wall_ahead(0.6), (3.0, 0.0), (0.0, 0.0), 1.0 / 30.0);
+        let c = step(&mut p, &lanes([F; 7]), (3.0, 0.0), (0.15, 0.0), 1.0 / 30.0);
+        assert!(
+            c.linear_mps > 0.0 && p.last_action() == Some(RbAction::SeekGoal),
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn goal_seeking_does_not_turn_back_into_an_obstacle_it_turned_away_from() {
+        // A wall across all lanes 0.45 m ahead, the goal ahead-left beyond it. The robot rotates
+        // right in place by 45 degrees; the frame now reads free (the wall's left part is
+        // beside the robot, out of the lanes), and the goal is 83 degrees left, 1.3 m away.
+        let turn = -45f64.to_radians();
+        let goal = (1.0f64, 0.8f64);
+        let goal_after = (
+            turn.cos() * goal.0 + turn.sin() * goal.1,
+            -turn.sin() * goal.0 + turn.cos() * goal.1,
+        );
+        let mut wall = lanes([T; 7]);
+        for l in &mut wall {
+            l.dead_end.range_m = 0.45;
+        }
+        let free = lanes([F; 7]);
+        // What is known of the wall after the turn: the points beside the robot.
+        let mut known = ObstacleMemory::default();
+        known.observe(&wall, 0.4, 1.5);
+        known.advance(0.0, turn, 1.0, 5.0, 5.0);
+        known.observe(&free, 0.4, 1.5);
+        assert!(!known.points().is_empty());
+        let fp = Footprint {
+            length_m: 0.33,
+            width_m: 0.335,
+            offset_x_m: 0.0,
+        };
+        let everything = LaneView::of(&[], 0.4);
+        for (mut p, remembers) in [(rb(), true), (no_memory(), false)] {
+            step(&mut p, &wall, goal, (0.0, 0.0), 1.0 / 30.0);
+            let c = step(&mut p, &free, goal_after, (0.0, turn), 1.0);
+            let clear = c.linear_mps <= 0.0
+                || known.arc_is_clear(&fp, &everything, 0.0, c.angular_radps / c.linear_mps, 0.5, 0.05);
+            assert_eq!(clear, remembers, "{c:?} {:?}", p.last_action());
+            if !remembers {
+                assert!(c.angular_radps > 0.0, "turns left towards the goal: {c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn an_in_place_rotation_keeps_its_direction_until_the_robot_moves_on() {
+        let mut p = rb();
+        // Centre and left blocked: rotate right.
+        let c = decide(&mut p, &lanes([F, F, T, T, F, F, F]), (3.0, 0.0));
+        assert!(c.angular_radps < 0.0 && c.linear_mps == 0.0);
+        // Now centre and right blocked (the rotation brought another obstacle into view): the
+        // lane logic alone would turn back left, between the two, for ever.
+        let c = decide(&mut p, &lanes([F, F, F, T, T, F, F]), (3.0, 0.0));
+        assert!(c.angular_radps < 0.0 && c.linear_mps == 0.0, "{c:?}");
+        // Once it moves on, the next rotation picks its side afresh.
+        decide(&mut p, &lanes([F; 7]), (3.0, 0.0));
+        let c = decide(&mut p, &lanes([F, F, F, T, T, F, F]), (3.0, 0.0));
+        assert!(c.angular_radps > 0.0, "{c:?}");
     }
 
     #[test]
