@@ -1,6 +1,6 @@
 //! MORP speed: 7-lane scan and dense scan of an 848x480 frame, the Gazebo compatibility
 //! pipeline on 640x480, and one MORP-RB decision. Targets (issue 3): lanes <= 50 us, dense
-//! <= 2 ms, decision <= 5 us, on one core.
+//! <= 2 ms, decision <= 5 us, on one core (with and without MORP-RB's obstacle memory).
 
 mod common;
 
@@ -38,6 +38,24 @@ fn benches(c: &mut Criterion) {
     let mut rb = MorpRb::new(RbParams::default(), RobotConfig::default()).unwrap();
     let input = common::rb_input(&out.lanes);
     c.bench_function("morp_rb_decide", |b| b.iter(|| rb.decide(black_box(&input))));
+    // The same decision with the obstacle memory off (the paper's memoryless policy), and with
+    // it full: the robot drives on at 0.2 m/s past the frame's obstacles, so their dead-ends
+    // trail beside and behind it up to the memory's range and point bound.
+    let memoryless = RbParams {
+        memory_s: 0.0,
+        ..RbParams::default()
+    };
+    let mut rb0 = MorpRb::new(memoryless, RobotConfig::default()).unwrap();
+    c.bench_function("morp_rb_decide_memoryless", |b| {
+        b.iter(|| rb0.decide(black_box(&input)))
+    });
+    let mut full = MorpRb::new(RbParams::default(), RobotConfig::default()).unwrap();
+    for _ in 0..300 {
+        full.decide(&input);
+    }
+    c.bench_function("morp_rb_decide_memory_full", |b| {
+        b.iter(|| full.decide(black_box(&input)))
+    });
 }
 
 criterion_group!(morp, benches);
