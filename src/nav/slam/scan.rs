@@ -10,8 +10,11 @@
 //! robot's top) are obstacles the robot would hit; points within `floor_tolerance_m` of the
 //! floor plane are floor, which is dropped as an obstacle but kept as free-space evidence (the
 //! farthest floor point per beam becomes a miss). Obstacle points are binned by bearing into
-//! `num_beams` beams across the camera's horizontal field of view and the nearest per beam is
-//! kept, at its own bearing (not the beam's centre, which would bias oblique walls).
+//! `num_beams` beams across the camera's horizontal field of view; each beam's hit is the
+//! centroid of its returns on the nearest surface (within a few sigmas of the depth noise behind
+//! the nearest return), a point on that surface at the returns' own bearings (a beam's centre
+//! would bias oblique walls; the nearest return alone lies short by the noise, see
+//! `range_sigma_at_1m_m`).
 //! Overhangs above the robot are ignored, as the robot drives under them.
 //!
 //! The bearing and horizontal range scale of each pixel's ray do not depend on depth, so they
@@ -153,6 +156,16 @@ pub struct VirtualScanParams {
     pub cloud_max_height_m: f64,
     /// Pixel stride for the 3D cloud (taken at keyframes only).
     pub cloud_pixel_stride: usize,
+    /// Depth noise the front end expects, standard deviation at 1 m, meters; it grows with the
+    /// range squared (D435 at 848x480: about 0.0035). A beam's hit is the mean of its returns
+    /// within `surface_window_sigmas` of this noise behind its nearest return, not the nearest
+    /// return itself: the minimum of the hundred-odd noisy pixels of a beam lies about 2.5
+    /// sigma short of the surface (7 cm at 3 m), which biased localization 8-10 cm forward.
+    /// 0 = the nearest return (RTAB-Map's behaviour).
+    pub range_sigma_at_1m_m: f64,
+    /// Width of that window behind the nearest return, in sigmas of the depth noise at its
+    /// range (at least 1 cm). 6 sigmas take in a surface's whole spread around its true range.
+    pub surface_window_sigmas: f64,
 }
 
 impl Default for VirtualScanParams {
@@ -167,6 +180,8 @@ impl Default for VirtualScanParams {
             pixel_stride: 2,
             cloud_max_height_m: 2.5,
             cloud_pixel_stride: 4,
+            range_sigma_at_1m_m: 0.0035,
+            surface_window_sigmas: 6.0,
         }
     }
 }
@@ -199,6 +214,8 @@ impl VirtualScanParams {
         check_count("slam.scan.pixel_stride", self.pixel_stride, 1, 64)?;
         check_range("slam.scan.cloud_max_height_m", self.cloud_max_height_m, 0.01, 20.0)?;
         check_count("slam.scan.cloud_pixel_stride", self.cloud_pixel_stride, 1, 64)?;
+        check_range("slam.scan.range_sigma_at_1m_m", self.range_sigma_at_1m_m, 0.0, 0.1)?;
+        check_range("slam.scan.surface_window_sigmas", self.surface_window_sigmas, 0.0, 20.0)?;
         Ok(())
     }
 }
@@ -228,6 +245,11 @@ pub struct VirtualScanner {
     /// Bearing (cos, sin) of the pixel that gave `nearest_m`.
     nearest_dir: Vec<[f32; 2]>,
     floor_far_m: Vec<f32>,
+    /// Farthest range still on a beam's nearest surface (see `range_sigma_at_1m_m`).
+    window_m: Vec<f32>,
+    /// Sum of the planar points and their count on each beam's nearest surface.
+    surface_sum: Vec<[f32; 2]>,
+    surface_count: Vec<u32>,
 }
 
 impl VirtualScanner {
@@ -241,6 +263,9 @@ impl VirtualScanner {
             nearest_m: vec![f32::INFINITY; n],
             nearest_dir: vec![[1.0, 0.0]; n],
             floor_far_m: vec![0.0; n],
+            window_m: vec![0.0; n],
+            surface_sum: vec![[0.0; 2]; n],
+            surface_count: vec![0; n],
         }
     }
 
@@ -325,6 +350,35 @@ impl VirtualScanner {
             }
         }
         let n = p.num_beams;
+        let surface = p.range_sigma_at_1m_m > 0.0;
+        if surface {
+            // Second pass: the returns on each beam's nearest surface.
+            let (sigma1, k) = (p.range_sigma_at_1m_m as f32, p.surface_window_sigmas as f32);
+            for b in 0..n {
+                let r = self.nearest_m[b];
+                self.window_m[b] = r + (k * sigma1 * r * r).max(0.01);
+                self.surface_sum[b] = [0.0; 2];
+                self.surface_count[b] = 0;
+            }
+            for ray in &self.table {
+                let d = data[ray.index as usize];
+                if !(d > 0.0 && d.is_finite()) {
+                    continue;
+                }
+                let b = ray.beam as usize;
+                let range = d * ray.planar_per_m;
+                if range > self.window_m[b] || range < rmin {
+                    continue;
+                }
+                let z = cam_z + d * ray.dz_per_m;
+                if z.abs() > floor_tol && z >= zmin && z <= zmax {
+                    let sum = &mut self.surface_sum[b];
+                    sum[0] += ray.dir[0] * range;
+                    sum[1] += ray.dir[1] * range;
+                    self.surface_count[b] += 1;
+                }
+            }
+        }
         let beam_width = 2.0 * self.half_fov_rad / n as f64;
         let mut scan = Scan {
             origin_m: origin,
@@ -335,7 +389,14 @@ impl VirtualScanner {
             let a = -self.half_fov_rad + (b as f64 + 0.5) * beam_width;
             let (s, c) = a.sin_cos();
             let r = self.nearest_m[b];
-            if r.is_finite() {
+            if r.is_finite() && surface && self.surface_count[b] > 0 {
+                // The centroid of the surface's returns: on a wall seen obliquely it lies on the
+                // wall, as the returns do.
+                let [sx, sy] = self.surface_sum[b];
+                let k = self.surface_count[b] as f32;
+                scan.hits
+                    .push(Point2::new(origin.x + (sx / k) as f64, origin.y + (sy / k) as f64));
+            } else if r.is_finite() {
                 // At the nearest pixel's own bearing, not the beam's centre: on a wall seen
                 // obliquely the nearest return of a beam lies at its edge, and placing it at
                 // the centre would pull the wall toward the camera by a view-dependent amount
@@ -430,6 +491,45 @@ mod tests {
         let cloud = vs.cloud(&img, &intr, &mount);
         assert!(!cloud.is_empty());
         assert!(cloud.iter().all(|p| p[2] > 0.03 && (p[0] - 2.0).abs() < 0.02));
+    }
+
+    #[test]
+    fn hits_on_a_noisy_wall_lie_on_the_wall_not_at_the_nearest_noise() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        // 848x480 as on DPoom, a wall 3 m ahead; D435
+        // noise: sigma 0.0035 m at 1 m, growing with z².
+        let intr = Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians());
+        let mount = CameraMount {
+            height_m: 0.126,
+            forward_m: 0.076,
+            lateral_m: 0.0,
+            pitch_down_rad: 0.0,
+        };
+        let mut img = render_wall(&intr, &mount, 3.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let unit = Normal::new(0.0f32, 1.0).unwrap();
+        for v in 0..intr.height {
+            for u in 0..intr.width {
+                if let Some(z) = img.get_m(u, v) {
+                    img.set_m(u, v, z + 0.0035 * z * z * unit.sample(&mut rng));
+                }
+            }
+        }
+        let mean_x = |scan: &Scan| scan.hits.iter().map(|h| h.x).sum::<f64>() / scan.hits.len() as f64;
+        let mut surface = VirtualScanner::new(VirtualScanParams::default());
+        let scan = surface.scan(&img, &intr, &mount);
+        assert!(scan.hits.len() > 150, "{}", scan.hits.len());
+        let x = mean_x(&scan);
+        assert!((x - 3.0).abs() < 0.01, "surface hits at {x} m, wall at 3 m");
+        // The nearest return per beam (RTAB-Map's choice) lies centimetres short of the wall:
+        // the minimum of a beam's noisy returns.
+        let mut nearest = VirtualScanner::new(VirtualScanParams {
+            range_sigma_at_1m_m: 0.0,
+            ..VirtualScanParams::default()
+        });
+        let x = mean_x(&nearest.scan(&img, &intr, &mount));
+        assert!(x < 3.0 - 0.04, "nearest returns at {x} m");
     }
 
     #[test]
