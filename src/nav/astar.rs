@@ -179,11 +179,19 @@ impl Workspace {
     fn begin(&mut self, grid: &SearchGrid) {
         let n = grid.width * grid.height;
         if grid.id.is_none() || self.loaded != grid.id || self.recs.len() != n {
+            let computed;
+            let moves = match grid.moves {
+                Some(m) => m,
+                None => {
+                    computed = precompute_moves(grid);
+                    &computed
+                }
+            };
             self.recs.clear();
-            self.recs.extend((0..n).map(|i| Rec {
+            self.recs.extend(grid.cost.iter().zip(moves).map(|(c, m)| Rec {
                 g: f64::INFINITY,
-                cost: grid.cost[i],
-                meta: grid.moves.map_or_else(|| moves_from(grid, i), |m| m[i]) as u32,
+                cost: *c,
+                meta: *m as u32,
             }));
             self.loaded = grid.id;
             self.generation = 0;
@@ -204,37 +212,67 @@ fn octile(dx: usize, dy: usize) -> f64 {
     hi as f64 + (SQRT2 - 1.0) * lo as f64
 }
 
-#[inline]
-fn passable(grid: &SearchGrid, from: usize, to: usize) -> bool {
-    if !grid.cost[to].is_finite() {
-        return false;
-    }
-    let c = grid.clearance[to];
-    c >= grid.min_clearance || (grid.clearance[from] < grid.min_clearance && c >= grid.clearance[from])
-}
-
-/// The moves allowed out of cell `i` (bit `k` for `MOVES[k]`): in bounds, passable, and for
-/// diagonals both orthogonal cells passable (no corner cutting).
-fn moves_from(grid: &SearchGrid, i: usize) -> u8 {
-    let (w, h) = (grid.width as isize, grid.height as isize);
-    let (x, y) = ((i % grid.width) as isize, (i / grid.width) as isize);
-    let ok = |dx: isize, dy: isize| {
-        let (nx, ny) = (x + dx, y + dy);
-        nx >= 0 && ny >= 0 && nx < w && ny < h && passable(grid, i, (ny * w + nx) as usize)
-    };
-    let mut mask = 0u8;
-    for (k, (dx, dy, _)) in MOVES.iter().enumerate() {
-        if ok(*dx, *dy) && (*dx == 0 || *dy == 0 || (ok(*dx, 0) && ok(0, *dy))) {
-            mask |= 1 << k;
-        }
-    }
-    mask
-}
-
 /// The move masks of every cell of `grid` (its `moves` field is ignored), for
 /// [`SearchGrid::moves`]: compute once per grid, reuse for every query.
+///
+/// Bit `k` of cell `i` is set when `MOVES[k]` stays in bounds, its target `j` is passable
+/// from `i` and, for a diagonal, so are both orthogonal cells (no corner cutting). The
+/// inflation rule of the module doc folds into one comparison: `j` is passable from `i` when
+/// its cost is finite and `clearance[j] >= min(clearance[i], min_clearance)` (outside the zone
+/// the bound is `min_clearance`; inside, "at least the clearance of `i`" already implies
+/// leaving-or-level). The rows are swept over a copy of the clearances padded by one cell of
+/// NaN, which also marks impassable cells: NaN fails every comparison, so bounds and
+/// obstacles need no tests and the loop is branch-free.
+///
+/// # Panics
+/// When `cost` or `clearance` is not `width x height` long (a caller bug; [`search`] checks
+/// the lengths of the grids it is given).
 pub fn precompute_moves(grid: &SearchGrid) -> Vec<u8> {
-    (0..grid.width * grid.height).map(|i| moves_from(grid, i)).collect()
+    let (w, h) = (grid.width, grid.height);
+    let n = w * h;
+    assert!(
+        grid.cost.len() == n && grid.clearance.len() == n,
+        "precompute_moves: cost ({}) and clearance ({}) must have width x height = {n} cells",
+        grid.cost.len(),
+        grid.clearance.len()
+    );
+    let stride = w + 2;
+    let mut reach = vec![f32::NAN; stride * (h + 2)];
+    for (y, (cost, clear)) in grid
+        .cost
+        .chunks_exact(w.max(1))
+        .zip(grid.clearance.chunks_exact(w.max(1)))
+        .enumerate()
+    {
+        let row = &mut reach[(y + 1) * stride + 1..][..w];
+        for ((r, c), d) in row.iter_mut().zip(cost).zip(clear) {
+            *r = if c.is_finite() { *d } else { f32::NAN };
+        }
+    }
+    let mut out = vec![0u8; n];
+    for y in 0..h {
+        // Rows y - 1, y, y + 1 of the padded copy, each starting one cell left of x = 0.
+        let below = &reach[y * stride..][..stride];
+        let here = &reach[(y + 1) * stride..][..stride];
+        let above = &reach[(y + 2) * stride..][..stride];
+        let clear = &grid.clearance[y * w..][..w];
+        let rows = here.windows(3).zip(above.windows(3)).zip(below.windows(3));
+        for ((o, c), ((m, a), b)) in out[y * w..][..w].iter_mut().zip(clear).zip(rows) {
+            // `if` rather than `f32::min`, so a NaN threshold stays NaN (nothing passable,
+            // as in the unfolded rule) and a NaN clearance of `i` falls back to the threshold.
+            let t = if *c < grid.min_clearance {
+                *c
+            } else {
+                grid.min_clearance
+            };
+            let ok = |v: f32| (v >= t) as u8;
+            let (r, l, u, d) = (ok(m[2]), ok(m[0]), ok(a[1]), ok(b[1]));
+            let (ur, ul) = (ok(a[2]) & r & u, ok(a[0]) & l & u);
+            let (dr, dl) = (ok(b[2]) & r & d, ok(b[0]) & l & d);
+            *o = r | l << 1 | u << 2 | d << 3 | ur << 4 | ul << 5 | dr << 6 | dl << 7;
+        }
+    }
+    out
 }
 
 /// Finds the cheapest path from `start` to `goal` (cell indices). `cancel`, when given, is
@@ -560,6 +598,43 @@ mod tests {
         assert_eq!(by_key, entries);
     }
 
+    /// The move rule spelled out cell by cell, as the module doc states it: the reference for
+    /// [`precompute_moves`].
+    fn moves_reference(grid: &SearchGrid, i: usize) -> u8 {
+        let passable = |from: usize, to: usize| {
+            let c = grid.clearance[to];
+            grid.cost[to].is_finite()
+                && (c >= grid.min_clearance || (grid.clearance[from] < grid.min_clearance && c >= grid.clearance[from]))
+        };
+        let (w, h) = (grid.width as isize, grid.height as isize);
+        let (x, y) = ((i % grid.width) as isize, (i / grid.width) as isize);
+        let ok = |dx: isize, dy: isize| {
+            let (nx, ny) = (x + dx, y + dy);
+            nx >= 0 && ny >= 0 && nx < w && ny < h && passable(i, (ny * w + nx) as usize)
+        };
+        let mut mask = 0u8;
+        for (k, (dx, dy, _)) in MOVES.iter().enumerate() {
+            if ok(*dx, *dy) && (*dx == 0 || *dy == 0 || (ok(*dx, 0) && ok(0, *dy))) {
+                mask |= 1 << k;
+            }
+        }
+        mask
+    }
+
+    #[test]
+    fn move_masks_of_a_known_grid() {
+        // Row 0 at the bottom: (1,1) is blocked, so from (0,0) only right and up, and the
+        // diagonal (0,0)->(1,1) is out; from (2,2) the diagonal down-left is out too.
+        let (w, h, cost) = parse(&["...", ".#.", "..."]);
+        let clearance = vec![1.0f32; w * h];
+        let grid = unclipped(w, h, &cost, &clearance, None);
+        let m = precompute_moves(&grid);
+        assert_eq!(m[0], 0b0000_0101);
+        assert_eq!(m[2 * w + 2], 0b0000_1010);
+        // (1,0), bottom middle: left, right only (up is blocked, so no diagonals up).
+        assert_eq!(m[1], 0b0000_0011);
+    }
+
     /// A grid with no clearance limit and no precomputed moves.
     fn unclipped<'a>(w: usize, h: usize, cost: &'a [f32], clearance: &'a [f32], id: Option<GridId>) -> SearchGrid<'a> {
         SearchGrid {
@@ -615,6 +690,26 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// The row sweep gives the masks of the rule spelled out cell by cell, including
+        /// non-finite clearances and thresholds.
+        #[test]
+        fn move_masks_match_the_reference(
+            w in 1usize..12,
+            h in 1usize..12,
+            seed in proptest::collection::vec(0u8..10, 144),
+            clear in proptest::collection::vec(0u8..9, 144),
+            min_clearance in prop_oneof![0u8..5, Just(200)],
+        ) {
+            let n = w * h;
+            let cost: Vec<f32> = (0..n).map(|i| if seed[i] == 0 { f32::INFINITY } else { 1.0 + seed[i] as f32 }).collect();
+            let special = [f32::NAN, f32::NEG_INFINITY, f32::INFINITY];
+            let clearance: Vec<f32> = (0..n).map(|i| special.get(clear[i] as usize).copied().unwrap_or(clear[i] as f32 - 3.0)).collect();
+            let min_clearance = if min_clearance == 200 { f32::NAN } else { min_clearance as f32 - 1.0 };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance, moves: None, id: None };
+            let want: Vec<u8> = (0..n).map(|i| moves_reference(&grid, i)).collect();
+            prop_assert_eq!(precompute_moves(&grid), want);
+        }
 
         /// Precomputed move masks are only a speed-up: with random costs, clearances and an
         /// inflation threshold (so starts inside the zone escape), results are identical.
