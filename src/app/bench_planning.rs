@@ -21,7 +21,7 @@ use crate::app::maps::load_map;
 use crate::nav::astar::Workspace;
 use crate::nav::distance::{signed_distance_fmm, DistanceField, DistanceMethod, FmmOrder};
 use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
-use crate::nav::planner::{PlannerParams, PlanningMap};
+use crate::nav::planner::{PlannerParams, PlanningMap, UnknownPolicy};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchWhat {
@@ -229,9 +229,15 @@ struct PlanBenchReport {
     start: [usize; 2],
     goal: [usize; 2],
     repeats: usize,
+    /// Distance field, cost factors and move masks: what a map refresh costs.
     distance_field_ms: f64,
+    /// The distance field alone (the planner's configured method).
+    field_only_ms: f64,
     astar_ms: f64,
+    /// Length of the smoothed path, meters.
     length_m: f64,
+    /// A* cost of the grid path, meters: with the length, it shows the path is unchanged.
+    cost_m: f64,
     expansions: usize,
 }
 
@@ -401,6 +407,16 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
         map = Some(PlanningMap::new(loaded.grid.clone(), &params))
     });
     let map = map.context("no planning map")?;
+    let field_only_ms = median_ms(args.repeats, || {
+        drop(std::hint::black_box(DistanceField::from_grid(
+            &loaded.grid,
+            params.distance_method,
+            // The planner's obstacle rule (`PlanningMap::new`).
+            |s| {
+                s == CellState::Occupied || (s == CellState::Unknown && params.unknown_policy == UnknownPolicy::Blocked)
+            },
+        )))
+    });
     let (s, g) = corner_query(&map).context("no connected corner-to-corner query on this map")?;
     let mut ws = Workspace::new();
     let mut last = None;
@@ -414,8 +430,10 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
         goal: [g.col, g.row],
         repeats: args.repeats,
         distance_field_ms,
+        field_only_ms,
         astar_ms,
         length_m: plan.length_m,
+        cost_m: plan.cost_m,
         expansions: plan.expansions,
     };
     if args.json {
@@ -425,10 +443,13 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
             "planning on {} ({} x {}), median of {}:",
             report.map, report.width, report.height, args.repeats
         );
-        println!("  distance field + costs  {:8.2} ms", report.distance_field_ms);
         println!(
-            "  A* corner to corner     {:8.2} ms  ({} expansions, {:.1} m, cells {:?} -> {:?})",
-            report.astar_ms, report.expansions, report.length_m, report.start, report.goal
+            "  distance field + costs  {:8.2} ms  (the field alone {:.2} ms)",
+            report.distance_field_ms, report.field_only_ms
+        );
+        println!(
+            "  A* corner to corner     {:8.2} ms  ({} expansions, {:.3} m long, cost {:.6} m, cells {:?} -> {:?})",
+            report.astar_ms, report.expansions, report.length_m, report.cost_m, report.start, report.goal
         );
     }
     Ok(())
