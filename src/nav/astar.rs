@@ -15,7 +15,8 @@
 //! - Heuristic: octile distance (admissible and consistent because every `c ≥ 1`). The
 //!   original used the squared Euclidean distance, which overestimates and so is not admissible
 //!   (ORIGINAL_CODE.md §5).
-//! - Open list: a [`BucketQueue`] (`crate::nav::queue`) with lazy deletion; ties on f are
+//! - Open list: a [`BucketQueue`] (`crate::nav::queue`) with lazy deletion (entries of
+//!   expanded cells are dropped unsorted by [`BucketQueue::pop_live`]); ties on f are
 //!   broken by smaller h (deeper nodes first), then by smaller cell index, so results are
 //!   deterministic. The queue pops exactly the order a binary heap would, with `O(1)` pushes
 //!   and pops instead of a chain of unpredictable comparisons (a 4-ary heap before it spent
@@ -318,7 +319,11 @@ pub fn search(
     let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
     let mut expansions = 0usize;
 
-    while let Some(k) = ws.open.pop() {
+    // Entries of expanded cells are stale; expanded cells stay expanded.
+    while let Some(k) = ws
+        .open
+        .pop_live(|k| ws.recs[queue::tie(k) as u32 as usize].meta & !STATIC != expanded)
+    {
         let cur = queue::tie(k) as u32 as usize;
         let rc = ws.recs[cur];
         if rc.meta & !STATIC == expanded {

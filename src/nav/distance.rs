@@ -23,7 +23,8 @@
 //! scikit-fmm's indexed heap with decrease-key: the march pops cells in the same order (value,
 //! then cell index for determinism), so the results are bit-identical, but pushes and pops are
 //! `O(1)` and no heap position map is written on every update (the heap was half of the
-//! march's time). A second-order update that
+//! march's time); stale entries are dropped unsorted when their bucket becomes active
+//! ([`BucketQueue::pop_live`]). A second-order update that
 //! would exceed the smallest known neighbour plus one cell is clamped to that value, which
 //! keeps the field 1-Lipschitz on grid neighbours (scikit-fmm has no such clamp; it changes
 //! nothing where the upwind stencil is well-posed).
@@ -347,7 +348,12 @@ impl Marcher {
                 self.update_neighbours::<SECOND>(i);
             }
         }
-        while let Some(k) = self.trial.pop() {
+        // An entry is current while its cell is a trial cell holding the entry's value; a
+        // cell's value only decreases, so a stale entry never becomes current again.
+        while let Some(k) = self.trial.pop_live(|k| {
+            let i = queue::tie(k) as usize;
+            self.flags[i] & KNOWN == 0 && self.t[i] == queue::priority(k)
+        }) {
             let i = queue::tie(k) as usize;
             if self.flags[i] & KNOWN != 0 {
                 continue; // stale
