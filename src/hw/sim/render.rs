@@ -383,8 +383,9 @@ pub struct DepthRenderer {
     clean: Vec<f32>,
     /// Inverse clean depth (0 = no return), for the discontinuity test.
     inv: Vec<f32>,
-    /// One row's stereo-shadow mask (scratch of the noise pass).
-    row_hidden: Vec<bool>,
+    /// One row's neighbourhood mask (scratch of the noise pass): bit 0 stereo shadow, bit 1
+    /// depth discontinuity.
+    row_mask: Vec<u8>,
     gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
@@ -439,7 +440,7 @@ impl DepthRenderer {
             clean_t: vec![0.0; w * h],
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
-            row_hidden: Vec::with_capacity(w),
+            row_mask: Vec::with_capacity(w),
             gauss: GaussTable::new(),
             wall_cache: None,
         }
@@ -972,10 +973,12 @@ impl DepthRenderer {
 
     /// Turns `clean` into the measured image: shadow, edges, noise, quantisation, range, dropout.
     ///
-    /// One pass per row, right to left (the occlusion shadow is a running minimum from the
-    /// right). Every random choice of a pixel comes from one counter-based hash of (frame seed,
-    /// pixel index), so the result does not depend on the order pixels are visited in and costs
-    /// a few integer operations instead of a stream generator's state updates.
+    /// Per row: the neighbourhood effects first, as a per-pixel mask (the occlusion shadow is a
+    /// running minimum from the right; the discontinuity test reads the rows above and below),
+    /// then one pass that draws each pixel's random bits and applies the per-pixel model. Every
+    /// random choice of a pixel comes from one counter-based hash of (frame seed, pixel index),
+    /// so the result does not depend on the order pixels are visited in and costs a few integer
+    /// operations instead of a stream generator's state updates.
     fn apply_noise(&mut self, frame_seed: u64, out: &mut DepthImage) {
         let n = &self.noise;
         let (w, h) = (self.cols.len(), self.rows_b.len());
@@ -999,51 +1002,96 @@ impl DepthRenderer {
         let edge_thr = prob_threshold(n.edge_dropout);
         let px = PixelNoise::new(n);
         let gauss = &self.gauss;
-        let hidden = &mut self.row_hidden;
-        hidden.clear();
-        hidden.resize(w, false);
-        // Written without data-dependent branches: a random 50% edge test and the shadow's
-        // hidden/visible pattern are unpredictable, and mispredictions were most of this pass.
+        let mask = &mut self.row_mask;
+        mask.clear();
+        mask.resize(w, 0);
         for v in 0..h {
             let row = v * w;
             let (zrow, irow) = (&clean[row..row + w], &inv[row..row + w]);
-            // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see a
-            // point if a nearer point to its right maps onto the same right-image column. A
-            // running minimum from the right; pixels without a return do not take part.
+            mask.fill(0);
             if shadow {
-                let mut min_xr = f32::INFINITY;
-                for u in (0..w).rev() {
-                    let xr = if zrow[u] > 0.0 {
-                        u as f32 - fb * irow[u]
-                    } else {
-                        f32::INFINITY
-                    };
-                    hidden[u] = min_xr < xr - 0.25;
-                    min_xr = min_xr.min(xr);
+                shadow_mask(zrow, irow, fb, mask);
+            }
+            if edges {
+                // Discontinuities: the second difference of inverse depth to both neighbours
+                // along the row or the column, where those neighbours exist and have returns.
+                if w >= 3 {
+                    let mid = &mut mask[1..w - 1];
+                    for (((m, &l), &c), &r) in mid.iter_mut().zip(&irow[..w - 2]).zip(&irow[1..w - 1]).zip(&irow[2..]) {
+                        *m |= u8::from(inverse_depth_jump(l, r, c, thr)) << 1;
+                    }
+                }
+                if v > 0 && v + 1 < h {
+                    let (up, down) = (&inv[row - w..row], &inv[row + w..row + 2 * w]);
+                    for (((m, &a), &c), &b) in mask.iter_mut().zip(up).zip(irow).zip(down) {
+                        *m |= u8::from(inverse_depth_jump(a, b, c, thr)) << 1;
+                    }
                 }
             }
-            // Discontinuities: the second difference of inverse depth to both neighbours along
-            // the row or the column, where those neighbours exist and have returns.
-            let jump = |a: f32, b: f32, wi: f32| (a > 0.0) & (b > 0.0) & ((a - 2.0 * wi + b).abs() > thr * wi);
-            let up = if v > 0 { &inv[row - w..row] } else { irow };
-            let down = if v + 1 < h { &inv[row + w..row + 2 * w] } else { irow };
-            let vertical = v > 0 && v + 1 < h;
+            // Written without data-dependent branches: a random 50% edge test and the shadow's
+            // hidden/visible pattern are unpredictable. The hash counter advances by the
+            // SplitMix64 increment per pixel, exactly `pixel_hash(frame_seed, row + u)`.
+            let mut ctr = pixel_counter(frame_seed, row as u64);
             let out = &mut data[row..row + w];
-            for u in 0..w {
-                let z = zrow[u];
-                let hsh = pixel_hash(frame_seed, (row + u) as u64);
-                let edge = edges && {
-                    let wi = irow[u];
-                    let (l, r) = (irow[u.saturating_sub(1)], irow[(u + 1).min(w - 1)]);
-                    let horizontal = (u > 0) & (u + 1 < w) & jump(l, r, wi);
-                    ((hsh & 0xFFFF) < edge_thr) & (horizontal | (vertical & jump(up[u], down[u], wi)))
-                };
-                let keep = (z > 0.0) & !(shadow & hidden[u]) & !edge;
+            for ((o, &z), &m) in out.iter_mut().zip(zrow).zip(mask.iter()) {
+                let hsh = splitmix_mix(ctr);
+                ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
+                let edge = ((m & 2) != 0) & ((hsh & 0xFFFF) < edge_thr);
+                let keep = (z > 0.0) & ((m & 1) == 0) & !edge;
                 let zm = px.apply(z, hsh, gauss);
-                out[u] = if keep { zm } else { 0.0 };
+                *o = if keep { zm } else { 0.0 };
             }
         }
     }
+}
+
+/// Sets bit 0 of `mask` for the pixels of one row in the stereo occlusion shadow: the right
+/// imager (baseline `fb / fx` to the +x side) cannot see a point if a nearer point to its right
+/// maps onto the same right-image column, `xr = u - fx·B/z`. A running minimum of `xr` from the
+/// right; pixels without a return do not take part.
+///
+/// The running minimum is one serial chain per row; the row is cut into blocks whose local
+/// suffix minima are independent (they overlap in the pipeline), and only one `min` per block
+/// carries over. The result equals the plain right-to-left scan (no NaN can occur: `xr` is
+/// finite or +inf).
+fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, mask: &mut [u8]) {
+    const BLOCK: usize = 16;
+    let w = zrow.len();
+    let mut xr = [0.0f32; BLOCK];
+    let mut suffix = [0.0f32; BLOCK];
+    let mut carry = f32::INFINITY;
+    let mut end = w;
+    while end > 0 {
+        let start = end.saturating_sub(BLOCK);
+        let n = end - start;
+        for (k, x) in xr[..n].iter_mut().enumerate() {
+            let u = start + k;
+            *x = if zrow[u] > 0.0 {
+                u as f32 - fb * irow[u]
+            } else {
+                f32::INFINITY
+            };
+        }
+        // suffix[k] = min of xr over (k, n) within the block
+        let mut m = f32::INFINITY;
+        for k in (0..n).rev() {
+            suffix[k] = m;
+            m = if xr[k] < m { xr[k] } else { m };
+        }
+        for k in 0..n {
+            let right = if suffix[k] < carry { suffix[k] } else { carry };
+            mask[start + k] |= u8::from(right < xr[k] - 0.25);
+        }
+        carry = if m < carry { m } else { carry };
+        end = start;
+    }
+}
+
+/// True when the pixel with inverse depth `c` sits on a depth discontinuity between neighbours
+/// `a` and `b` (both with returns): the second difference exceeds `thr` of its inverse depth.
+#[inline]
+fn inverse_depth_jump(a: f32, b: f32, c: f32, thr: f32) -> bool {
+    (a > 0.0) & (b > 0.0) & ((a - 2.0 * c + b).abs() > thr * c)
 }
 
 /// Per-frame camera-frame geometry shared by the full and the sparse renderer.
@@ -1097,11 +1145,11 @@ impl PixelNoise {
             // zm > 0 here or it is rejected below; `as u32` saturates
             zm = ((zm * self.inv_q + 0.5) as u32) as f32 * self.q;
         }
-        let dropped = ((hsh >> 16) & 0xFFFF) < self.drop_thr;
-        if dropped || !(self.min_r..=self.max_r).contains(&zm) {
-            0.0
-        } else {
+        let kept = (((hsh >> 16) & 0xFFFF) >= self.drop_thr) & (zm >= self.min_r) & (zm <= self.max_r);
+        if kept {
             zm
+        } else {
+            0.0
         }
     }
 }
@@ -1111,10 +1159,25 @@ fn prob_threshold(p: f64) -> u64 {
     (p.clamp(0.0, 1.0) * 65536.0).round() as u64
 }
 
+/// The SplitMix64 counter increment (the golden ratio in 64 bits).
+const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
 /// SplitMix64 at counter `i` of stream `seed`: independent 64 random bits per pixel.
 #[inline]
 fn pixel_hash(seed: u64, i: u64) -> u64 {
-    let mut x = seed.wrapping_add(i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    splitmix_mix(pixel_counter(seed, i))
+}
+
+/// The SplitMix64 state for counter `i` of stream `seed`; the state for `i + 1` is this plus
+/// [`SPLITMIX_GAMMA`].
+#[inline]
+fn pixel_counter(seed: u64, i: u64) -> u64 {
+    seed.wrapping_add(i.wrapping_add(1).wrapping_mul(SPLITMIX_GAMMA))
+}
+
+/// SplitMix64's output function.
+#[inline]
+fn splitmix_mix(mut x: u64) -> u64 {
     x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     x ^ (x >> 31)
@@ -1146,7 +1209,9 @@ impl GaussTable {
     #[inline]
     fn sample(&self, hsh: u64) -> f32 {
         let k = (hsh >> (64 - Self::BITS)) as usize;
-        let frac = ((hsh >> 32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
+        // u32 -> f32 is one instruction where u64 -> f32 is not; the value is exact either way
+        let frac =
+            (((hsh >> 32) as u32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
         let (a, slope) = self.cells[k];
         a + slope * frac
     }
