@@ -377,15 +377,16 @@ pub struct DepthRenderer {
     /// Column lists of primitive indices, flattened.
     col_start: Vec<u32>,
     col_items: Vec<u32>,
-    scratch_hits: Vec<(u32, Hit2)>,
-    /// Clean depth, column-major (u * height + v); 0 = no return.
-    clean_t: Vec<f32>,
+    scratch: ColumnScratch,
+    /// Clean depth, row-major; 0 = no return.
     clean: Vec<f32>,
     /// Inverse clean depth (0 = no return), for the discontinuity test.
     inv: Vec<f32>,
     /// One row's neighbourhood mask (scratch of the noise pass): bit 0 stereo shadow, bit 1
     /// depth discontinuity.
     row_mask: Vec<u8>,
+    /// Row scratch of the noise pass: Gaussian samples, and the shadow's `xr` and suffix minima.
+    row_f32: [Vec<f32>; 3],
     gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
@@ -436,11 +437,11 @@ impl DepthRenderer {
             carved: Vec::new(),
             col_start: Vec::new(),
             col_items: Vec::new(),
-            scratch_hits: Vec::new(),
-            clean_t: vec![0.0; w * h],
+            scratch: ColumnScratch::default(),
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
             row_mask: Vec::with_capacity(w),
+            row_f32: Default::default(),
             gauss: GaussTable::new(),
             wall_cache: None,
         }
@@ -483,19 +484,7 @@ impl DepthRenderer {
         let Some(frame_seed) = self.begin_frame(rng, out) else {
             return;
         };
-        let (w, h) = (self.cols.len(), self.rows_b.len());
         self.render_clean(world, people, world_from_base);
-        // transpose column-major clean depth into row-major, 16 columns (one cache line of
-        // output) at a time
-        for u0 in (0..w).step_by(16) {
-            let u1 = (u0 + 16).min(w);
-            for v in 0..h {
-                let dst = &mut self.clean[v * w + u0..v * w + u1];
-                for (k, z) in dst.iter_mut().enumerate() {
-                    *z = self.clean_t[(u0 + k) * h + v];
-                }
-            }
-        }
         self.apply_noise(frame_seed, out);
     }
 
@@ -857,74 +846,172 @@ impl DepthRenderer {
         Self::visible_z(g, d, t, n)
     }
 
-    /// Ray casts the clean z-depth into `clean_t` (column-major); 0 = no return.
+    /// Ray casts the clean z-depth into `clean` (row-major); 0 = no return.
+    ///
+    /// One column at a time into column scratch (its nearest hit so far and that hit's z-depth,
+    /// 0 when grazing), then stored into the row-major image: the column's 480 strided stores
+    /// touch 480 cache lines that stay cached for the next 15 columns, which is cheaper than
+    /// a column-major image and a transpose.
     fn render_clean(&mut self, world: &World, people: &[Cylinder], pose: Pose2) {
         let g = self.frame_geom(world, people, pose);
-        let oz = g.oz;
-        let h = self.rows_b.len();
-        let (s, c) = (g.sin_p, g.cos_p);
-        let mut hits = std::mem::take(&mut self.scratch_hits);
-        let mut clean_t = std::mem::take(&mut self.clean_t);
-        let mut col_t = vec![f64::INFINITY; h];
-        let mut col_n = vec![[0.0f64; 3]; h];
-        for (u, col) in self.cols.iter().enumerate() {
-            let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        let (w, h) = (self.cols.len(), self.rows_b.len());
+        let mut sc = std::mem::take(&mut self.scratch);
+        let mut clean = std::mem::take(&mut self.clean);
+        clean.resize(w * h, 0.0);
+        sc.begin_frame(&g, &self.rows_b);
+        for u in 0..w {
             if self.zero_pitch {
-                // One horizontal direction for the whole column: 2D parts once.
-                hits.clear();
-                for &i in items {
-                    if let Some(h2) = self.prims[i as usize].shape.hit2(1.0, -col.a) {
-                        hits.push((i, h2));
-                    }
-                }
-            }
-            // Pass 1: the floor (and carved regions) per row.
-            for (v, &b) in self.rows_b.iter().enumerate() {
-                (col_t[v], col_n[v]) = self.floor_hit(&g, Self::ray(&g, col.a, b));
-            }
-            // Pass 2: the primitives.
-            if self.zero_pitch {
-                // Each primitive can only be hit in the rows whose ray heights can meet
-                // its vertical extent somewhere along its horizontal interval [t1, t2]: with
-                // z(t) = oz - b t that is b in [(oz - top)/t, (oz - bottom)/t] for some t.
-                for (i, h2) in hits.iter() {
-                    let p = &self.prims[*i as usize];
-                    let (t1, t2) = (h2.t_in.max(1e-9), h2.t_out);
-                    let (bot, top) = p.z_bounds();
-                    let b_lo = ((oz - top) / t1).min((oz - top) / t2);
-                    let b_hi = ((oz - bot) / t1).max((oz - bot) / t2);
-                    let v_lo = (self.intr.cy + self.intr.fy * b_lo).floor() - 1.0;
-                    let v_hi = (self.intr.cy + self.intr.fy * b_hi).ceil() + 1.0;
-                    if v_hi < 0.0 || v_lo > (h - 1) as f64 || v_lo.is_nan() || v_hi.is_nan() {
-                        continue;
-                    }
-                    let (v0, v1) = (v_lo.max(0.0) as usize, (v_hi as usize).min(h - 1));
-                    for v in v0..=v1 {
-                        if h2.t_in >= col_t[v] {
-                            continue;
-                        }
-                        let dz = -s - c * self.rows_b[v];
-                        if let Some((t_in, n_in, t_out, _)) = p.clip(h2, oz, dz) {
-                            if t_in > 0.0 && t_in < col_t[v] && t_in <= t_out {
-                                col_t[v] = t_in;
-                                col_n[v] = n_in;
-                            }
-                        }
-                    }
-                }
+                self.cast_column_level(&g, u, &mut sc);
             } else {
-                for (v, &b) in self.rows_b.iter().enumerate() {
-                    (col_t[v], col_n[v]) = self.prims_hit(items, &g, Self::ray(&g, col.a, b), (col_t[v], col_n[v]));
-                }
+                self.cast_column_pitched(&g, u, &mut sc);
             }
-            // Pass 3: grazing incidence, output.
-            let out_col = &mut clean_t[u * h..(u + 1) * h];
-            for (v, &b) in self.rows_b.iter().enumerate() {
-                out_col[v] = Self::visible_z(&g, Self::ray(&g, col.a, b), col_t[v], col_n[v]);
+            for (dst, &z) in clean[u..].iter_mut().step_by(w).zip(&sc.col_z) {
+                *dst = z;
             }
         }
-        self.scratch_hits = hits;
-        self.clean_t = clean_t;
+        self.scratch = sc;
+        self.clean = clean;
+    }
+
+    /// One column with the camera pitched: every pixel walks the column's near-to-far list with
+    /// its own ray.
+    fn cast_column_pitched(&self, g: &FrameGeom, u: usize, sc: &mut ColumnScratch) {
+        let a = self.cols[u].a;
+        let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        for ((z, &d0), &d2) in sc.col_z.iter_mut().zip(&sc.row_d0).zip(&sc.row_d2) {
+            let d = [d0, -a, d2];
+            let (t, n) = self.prims_hit(items, g, d, self.floor_hit(g, d));
+            *z = Self::visible_z(g, d, t, n);
+        }
+    }
+
+    /// One column with zero pitch (DPoom's mount): all its rays share one horizontal direction
+    /// `(1, -a)`, so the 2D part of every intersection, and which stretch of the ray lies over
+    /// the floor or a carved region, is computed once per column. Each primitive is visited
+    /// only in the rows whose ray heights can meet its vertical extent (closed form), and where
+    /// a flat-topped primitive is clearly entered through its side the per-pixel work is a
+    /// compare and a store. Results are bit-identical to the per-pixel path ([`Self::cast_pixel`]):
+    /// every shortcut is taken only where a margin far above rounding error proves the exact
+    /// test's answer, and the exact test runs otherwise.
+    fn cast_column_level(&self, g: &FrameGeom, u: usize, sc: &mut ColumnScratch) {
+        let a = self.cols[u].a;
+        let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        let h = self.rows_b.len();
+        let oz = g.oz;
+        // zero pitch: every row's ray has x component cos(0) - sin(0)·b = 1 exactly
+        let (d0, d1) = (1.0, -a);
+        let ColumnScratch {
+            row_d2,
+            row_floor_t,
+            col_t,
+            col_z,
+            col_dd,
+            hits,
+            carved,
+            ..
+        } = sc;
+        hits.clear();
+        for &i in items {
+            if let Some(h2) = self.prims[i as usize].shape.hit2(d0, d1) {
+                hits.push((i, h2));
+            }
+        }
+        carved.clear();
+        for cv in &self.carved {
+            carved.push((RayInRect::new(&cv.rect, d0, d1), cv.prim.shape.hit2(d0, d1)));
+        }
+        let floor = g.floor_rect.map(|r| (r, RayInRect::new(&r, d0, d1)));
+        let dd_h = d0 * d0 + d1 * d1;
+        // Pass 1: the floor (and carved regions) per row, as `floor_hit` does.
+        col_t.fill(f64::INFINITY);
+        col_z.fill(0.0);
+        for (dd, &d2) in col_dd.iter_mut().zip(row_d2.iter()) {
+            *dd = dd_h + d2 * d2;
+        }
+        let rows = col_t
+            .iter_mut()
+            .zip(col_z.iter_mut())
+            .zip(row_d2.iter().zip(row_floor_t.iter()).zip(col_dd.iter()));
+        for ((t, z), ((&d2, &t0), &dd)) in rows {
+            if !(d2 < 0.0) {
+                continue;
+            }
+            let at = || Point2::new(t0 * d0, t0 * d1);
+            if let Some((r, cls)) = &floor {
+                if !cls.contains(t0, || r.contains(at())) {
+                    continue;
+                }
+            }
+            let mut carved_hit = None;
+            for (ci, (cls, h2)) in carved.iter().enumerate() {
+                if cls.contains(t0, || self.carved[ci].rect.contains(at())) {
+                    if let Some(h2) = h2 {
+                        if let Some((_, _, t_exit, n_exit)) = self.carved[ci].prim.clip(h2, oz, d2) {
+                            carved_hit = Some((t_exit.max(t0), n_exit));
+                        }
+                    }
+                    break;
+                }
+            }
+            (*t, *z) = match carved_hit {
+                Some((tc, n)) => (tc, Self::visible_z(g, [d0, d1, d2], tc, n)),
+                // the floor normal (0, 0, 1): n·d = d2 and |n|² = 1 exactly, as in `visible_z`
+                None if d2 * d2 >= g.cos_limit_sq * dd => (t0, t0 as f32),
+                None => (t0, 0.0),
+            };
+        }
+        // Pass 2: the primitives. Each can only be hit in the rows whose ray heights can meet
+        // its vertical extent somewhere along its horizontal interval [t1, t2]: with
+        // z(t) = oz - b t that is b in [(oz - top)/t, (oz - bottom)/t] for some t.
+        for (i, h2) in hits.iter() {
+            let p = &self.prims[*i as usize];
+            let (t1, t2) = (h2.t_in.max(1e-9), h2.t_out);
+            let (bot, top) = p.z_bounds();
+            let b_lo = ((oz - top) / t1).min((oz - top) / t2);
+            let b_hi = ((oz - bot) / t1).max((oz - bot) / t2);
+            let v_lo = (self.intr.cy + self.intr.fy * b_lo).floor() - 1.0;
+            let v_hi = (self.intr.cy + self.intr.fy * b_hi).ceil() + 1.0;
+            if v_hi < 0.0 || v_lo > (h - 1) as f64 || v_lo.is_nan() || v_hi.is_nan() {
+                continue;
+            }
+            let (v0, v1) = (v_lo.max(0.0) as usize, (v_hi as usize).min(h - 1));
+            // The side-entry shortcut: a flat top and bottom, entered in front of the camera.
+            // Then the exact clip keeps (t_in, side normal) whenever the ray's height at t_in
+            // is inside (bot, top); `margin` bounds the rounding of that height (1e-12
+            // relative, where the arithmetic's error is about 1e-15).
+            let side = p.bot_k == 0.0 && p.top_k == 0.0 && h2.t_in > 0.0;
+            let t_in = h2.t_in;
+            let margin0 = 1e-12 * (1.0 + oz.abs() + bot.abs() + top.abs());
+            // the side normal's incidence terms, as `visible_z` evaluates them for n = (n0, n1, 0)
+            let nd = h2.n_in[0] * d0 + h2.n_in[1] * d1;
+            let side_nd2 = nd * nd;
+            let side_lim = g.cos_limit_sq * (h2.n_in[0] * h2.n_in[0] + h2.n_in[1] * h2.n_in[1]);
+            let rows = col_t[v0..=v1]
+                .iter_mut()
+                .zip(col_z[v0..=v1].iter_mut())
+                .zip(row_d2[v0..=v1].iter().zip(col_dd[v0..=v1].iter()));
+            for ((t, z), (&dz, &dd)) in rows {
+                if t_in >= *t {
+                    continue;
+                }
+                if side {
+                    let dzt = dz * t_in;
+                    let z_at = oz + dzt;
+                    let margin = margin0 + 1e-12 * dzt.abs();
+                    if z_at > bot + margin && z_at < top - margin {
+                        *t = t_in;
+                        *z = if side_nd2 >= side_lim * dd { t_in as f32 } else { 0.0 };
+                        continue;
+                    }
+                }
+                if let Some((tc, n, t_out, _)) = p.clip(h2, oz, dz) {
+                    if tc > 0.0 && tc < *t && tc <= t_out {
+                        *t = tc;
+                        *z = Self::visible_z(g, [d0, d1, dz], tc, n);
+                    }
+                }
+            }
+        }
     }
 
     /// Renders only the listed pixels (row-major indices `v * width + u`, e.g. the samples of
@@ -1002,15 +1089,21 @@ impl DepthRenderer {
         let edge_thr = prob_threshold(n.edge_dropout);
         let px = PixelNoise::new(n);
         let gauss = &self.gauss;
+        // Without noise and random dropout no pixel reads its random bits (edge dropout is
+        // off too, or `edge_thr` would be read), so they need not be drawn.
+        let random = px.sigma > 0.0 || px.drop_thr > 0 || edges;
         let mask = &mut self.row_mask;
         mask.clear();
         mask.resize(w, 0);
+        let [gauss_row, xr, suffix] = &mut self.row_f32;
+        gauss_row.clear();
+        gauss_row.resize(w, 0.0);
         for v in 0..h {
             let row = v * w;
             let (zrow, irow) = (&clean[row..row + w], &inv[row..row + w]);
             mask.fill(0);
             if shadow {
-                shadow_mask(zrow, irow, fb, mask);
+                shadow_mask(zrow, irow, fb, xr, suffix, mask);
             }
             if edges {
                 // Discontinuities: the second difference of inverse depth to both neighbours
@@ -1031,18 +1124,50 @@ impl DepthRenderer {
             // Written without data-dependent branches: a random 50% edge test and the shadow's
             // hidden/visible pattern are unpredictable. The hash counter advances by the
             // SplitMix64 increment per pixel, exactly `pixel_hash(frame_seed, row + u)`.
-            let mut ctr = pixel_counter(frame_seed, row as u64);
             let out = &mut data[row..row + w];
-            for ((o, &z), &m) in out.iter_mut().zip(zrow).zip(mask.iter()) {
-                let hsh = splitmix_mix(ctr);
-                ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
-                let edge = ((m & 2) != 0) & ((hsh & 0xFFFF) < edge_thr);
-                let keep = (z > 0.0) & ((m & 1) == 0) & !edge;
-                let zm = px.apply(z, hsh, gauss);
-                *o = if keep { zm } else { 0.0 };
+            let ctr = pixel_counter(frame_seed, row as u64);
+            if random {
+                noise_row::<true>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, out);
+            } else {
+                noise_row::<false>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, out);
             }
         }
     }
+}
+
+/// The per-pixel pass of one row, in two loops so that the floating-point part vectorises:
+/// first each pixel's random bits (when `RANDOM`; all zero otherwise, for a model that reads
+/// none) become its Gaussian sample in `gauss_row` and its rejection in `mask` (shadow, edge
+/// dropout where `mask` marks a discontinuity, random dropout), then [`PixelNoise::finish_row`].
+/// `ctr` is the row's first SplitMix64 state; it advances by the increment per pixel, giving
+/// exactly `pixel_hash(frame_seed, row + u)`. Equals [`PixelNoise::apply`] per pixel.
+#[allow(clippy::too_many_arguments)] // one row's buffers and the frame's constants
+#[inline(always)]
+fn noise_row<const RANDOM: bool>(
+    zrow: &[f32],
+    mask: &mut [u8],
+    mut ctr: u64,
+    edge_thr: u64,
+    px: &PixelNoise,
+    gauss: &GaussTable,
+    gauss_row: &mut [f32],
+    out: &mut [f32],
+) {
+    if RANDOM {
+        for (m, g) in mask.iter_mut().zip(gauss_row.iter_mut()) {
+            let hsh = splitmix_mix(ctr);
+            ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
+            let edge = ((*m & 2) != 0) & ((hsh & 0xFFFF) < edge_thr);
+            *m = ((*m & 1) != 0) as u8 | (edge as u8) | (px.dropped(hsh) as u8);
+            *g = gauss.sample(hsh);
+        }
+    } else {
+        // no noise, dropout or edge dropout: only the shadow rejects
+        for m in mask.iter_mut() {
+            *m &= 1;
+        }
+    }
+    px.finish_row(zrow, gauss_row, mask, out);
 }
 
 /// Sets bit 0 of `mask` for the pixels of one row in the stereo occlusion shadow: the right
@@ -1050,40 +1175,48 @@ impl DepthRenderer {
 /// maps onto the same right-image column, `xr = u - fx·B/z`. A running minimum of `xr` from the
 /// right; pixels without a return do not take part.
 ///
-/// The running minimum is one serial chain per row; the row is cut into blocks whose local
-/// suffix minima are independent (they overlap in the pipeline), and only one `min` per block
-/// carries over. The result equals the plain right-to-left scan (no NaN can occur: `xr` is
-/// finite or +inf).
-fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, mask: &mut [u8]) {
-    const BLOCK: usize = 16;
+/// The running minimum is a serial chain of dependent `min`s. The row is cut into four
+/// quarters scanned in the same loop (four independent chains that overlap in the pipeline);
+/// each quarter then takes the minimum of the quarters to its right into account. The result
+/// equals the plain right-to-left scan: `min` is exact and order-free, and no NaN can occur
+/// (`xr` is finite or +inf). `xr` and `suffix` are scratch.
+fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &mut Vec<f32>, mask: &mut [u8]) {
     let w = zrow.len();
-    let mut xr = [0.0f32; BLOCK];
-    let mut suffix = [0.0f32; BLOCK];
-    let mut carry = f32::INFINITY;
-    let mut end = w;
-    while end > 0 {
-        let start = end.saturating_sub(BLOCK);
-        let n = end - start;
-        for (k, x) in xr[..n].iter_mut().enumerate() {
-            let u = start + k;
-            *x = if zrow[u] > 0.0 {
-                u as f32 - fb * irow[u]
+    let quarter = w.div_ceil(4);
+    xr.clear();
+    xr.extend(zrow.iter().zip(irow).enumerate().map(
+        |(u, (&z, &i))| {
+            if z > 0.0 {
+                u as f32 - fb * i
             } else {
                 f32::INFINITY
-            };
+            }
+        },
+    ));
+    // pixels past the row's end never take part
+    xr.resize(4 * quarter, f32::INFINITY);
+    suffix.clear();
+    suffix.resize(4 * quarter, f32::INFINITY);
+    let min = |a: f32, b: f32| if a < b { a } else { b };
+    let mut m = [f32::INFINITY; 4];
+    for k in (0..quarter).rev() {
+        for (c, mc) in m.iter_mut().enumerate() {
+            let u = c * quarter + k;
+            suffix[u] = *mc;
+            *mc = min(*mc, xr[u]);
         }
-        // suffix[k] = min of xr over (k, n) within the block
-        let mut m = f32::INFINITY;
-        for k in (0..n).rev() {
-            suffix[k] = m;
-            m = if xr[k] < m { xr[k] } else { m };
+    }
+    let mut carry = f32::INFINITY;
+    for c in (0..4).rev() {
+        let range = c * quarter..((c + 1) * quarter).min(w);
+        for ((hid, &x), &sf) in mask[range.clone()]
+            .iter_mut()
+            .zip(&xr[range.clone()])
+            .zip(&suffix[range])
+        {
+            *hid |= u8::from(min(sf, carry) < x - 0.25);
         }
-        for k in 0..n {
-            let right = if suffix[k] < carry { suffix[k] } else { carry };
-            mask[start + k] |= u8::from(right < xr[k] - 0.25);
-        }
-        carry = if m < carry { m } else { carry };
-        end = start;
+        carry = min(carry, m[c]);
     }
 }
 
@@ -1092,6 +1225,99 @@ fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, mask: &mut [u8]) {
 #[inline]
 fn inverse_depth_jump(a: f32, b: f32, c: f32, thr: f32) -> bool {
     (a > 0.0) & (b > 0.0) & ((a - 2.0 * c + b).abs() > thr * c)
+}
+
+/// The full renderer's reusable buffers: per-row ray tables of the frame and one column's
+/// z-buffer.
+#[derive(Debug, Clone, Default)]
+struct ColumnScratch {
+    /// Per row: the ray's x and z components in the camera's horizontal frame (see
+    /// [`DepthRenderer::ray`]; they do not depend on the column) and where it meets the floor
+    /// plane, `-oz / d2` (infinite when it does not descend).
+    row_d0: Vec<f64>,
+    row_d2: Vec<f64>,
+    row_floor_t: Vec<f64>,
+    /// The column's nearest hit so far per row, its z-depth as output (0 = none or grazing)
+    /// and the ray's squared length.
+    col_t: Vec<f64>,
+    col_z: Vec<f32>,
+    col_dd: Vec<f64>,
+    /// The column's candidates that its horizontal direction meets, with that intersection.
+    hits: Vec<(u32, Hit2)>,
+    /// Per carved region: where the column's floor points lie in it, and the 2D intersection.
+    carved: Vec<(RayInRect, Option<Hit2>)>,
+}
+
+impl ColumnScratch {
+    fn begin_frame(&mut self, g: &FrameGeom, rows_b: &[f64]) {
+        let h = rows_b.len();
+        self.row_d0.clear();
+        self.row_d2.clear();
+        self.row_floor_t.clear();
+        for &b in rows_b {
+            // the same expressions as `DepthRenderer::ray` and `floor_hit`, for identical bits
+            let [d0, _, d2] = DepthRenderer::ray(g, 0.0, b);
+            self.row_d0.push(d0);
+            self.row_d2.push(d2);
+            self.row_floor_t.push(if d2 < 0.0 { -g.oz / d2 } else { f64::INFINITY });
+        }
+        self.col_t.resize(h, f64::INFINITY);
+        self.col_z.resize(h, 0.0);
+        self.col_dd.resize(h, 0.0);
+    }
+}
+
+/// Which points `t·(dx, dy)` of a horizontal ray lie in a rectangle, as parameter intervals:
+/// surely inside for t in `[in_lo, in_hi]`, surely outside below `out_lo` or above `out_hi`
+/// (intervals of the rectangle shrunk and grown by a margin far above rounding error), and
+/// undecided in the thin bands between, where the caller runs the exact point test.
+#[derive(Debug, Clone, Copy)]
+struct RayInRect {
+    in_lo: f64,
+    in_hi: f64,
+    out_lo: f64,
+    out_hi: f64,
+}
+
+impl RayInRect {
+    fn new(r: &Rect2, dx: f64, dy: f64) -> Self {
+        let margin = 1e-9 * (1.0 + r.cx.abs() + r.cy.abs() + r.hx + r.hy);
+        let interval = |grow: f64| {
+            let (hx, hy) = (r.hx + grow, r.hy + grow);
+            if hx <= 0.0 || hy <= 0.0 {
+                return None;
+            }
+            let s = Shape::Rect {
+                cx: r.cx,
+                cy: r.cy,
+                cos: r.cos,
+                sin: r.sin,
+                hx,
+                hy,
+            };
+            s.hit2(dx, dy).map(|h| (h.t_in, h.t_out))
+        };
+        let (in_lo, in_hi) = interval(-margin).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+        let (out_lo, out_hi) = interval(margin).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+        Self {
+            in_lo,
+            in_hi,
+            out_lo,
+            out_hi,
+        }
+    }
+
+    /// Whether the point at `t` is in the rectangle; `exact` decides the undecided bands.
+    #[inline]
+    fn contains(&self, t: f64, exact: impl FnOnce() -> bool) -> bool {
+        if t >= self.in_lo && t <= self.in_hi {
+            true
+        } else if t < self.out_lo || t > self.out_hi {
+            false
+        } else {
+            exact()
+        }
+    }
 }
 
 /// Per-frame camera-frame geometry shared by the full and the sparse renderer.
@@ -1133,6 +1359,44 @@ impl PixelNoise {
         }
     }
 
+    /// Random dropout from the pixel's random bits (16..32).
+    #[inline]
+    fn dropped(&self, hsh: u64) -> bool {
+        ((hsh >> 16) & 0xFFFF) < self.drop_thr
+    }
+
+    /// [`Self::apply`] for a row, with each pixel's Gaussian sample in `gauss_row` and its
+    /// rejection (dropout, shadow, edge) as non-zero `reject`; rejected and empty pixels get 0.
+    /// Separate loops per stage, without data-dependent branches, so that each vectorises.
+    fn finish_row(&self, zrow: &[f32], gauss_row: &[f32], reject: &[u8], out: &mut [f32]) {
+        if self.sigma > 0.0 {
+            for (o, (&z, &g)) in out.iter_mut().zip(zrow.iter().zip(gauss_row)) {
+                *o = z + self.sigma * z * z * g;
+            }
+        } else {
+            out.copy_from_slice(zrow);
+        }
+        if self.q > 0.0 {
+            if self.max_r * self.inv_q < (1u32 << 30) as f32 {
+                // `as i32` (one vector instruction) equals `as u32` on [0, 2^31); anything
+                // larger is far above max range and rejected either way
+                for o in out.iter_mut() {
+                    let x = *o * self.inv_q + 0.5;
+                    let x = if x > 0.0 { x } else { 0.0 };
+                    *o = (x as i32) as f32 * self.q;
+                }
+            } else {
+                for o in out.iter_mut() {
+                    *o = ((*o * self.inv_q + 0.5) as u32) as f32 * self.q;
+                }
+            }
+        }
+        for ((o, &z), &r) in out.iter_mut().zip(zrow).zip(reject) {
+            let kept = (r == 0) & (z > 0.0) & (*o >= self.min_r) & (*o <= self.max_r);
+            *o = if kept { *o } else { 0.0 };
+        }
+    }
+
     /// Noise, quantisation, random dropout and range limits for clean depth `z` > 0 with the
     /// pixel's random bits `hsh` (bits 0..16 are the edge test's, 16..32 dropout, 32..64 noise).
     #[inline]
@@ -1145,7 +1409,7 @@ impl PixelNoise {
             // zm > 0 here or it is rejected below; `as u32` saturates
             zm = ((zm * self.inv_q + 0.5) as u32) as f32 * self.q;
         }
-        let kept = (((hsh >> 16) & 0xFFFF) >= self.drop_thr) & (zm >= self.min_r) & (zm <= self.max_r);
+        let kept = !self.dropped(hsh) & (zm >= self.min_r) & (zm <= self.max_r);
         if kept {
             zm
         } else {
