@@ -384,7 +384,9 @@ pub struct DepthRenderer {
     inv: Vec<f32>,
     /// One row's neighbourhood mask (scratch of the noise pass): bit 0 stereo shadow, bit 1
     /// depth discontinuity.
-    row_mask: Vec<u8>,
+    row_mask: Vec<u32>,
+    /// Row scratch of the noise pass: the low 32 random bits per pixel.
+    row_bits: Vec<u32>,
     /// Row scratch of the noise pass: Gaussian samples, and the shadow's `xr` and suffix minima.
     row_f32: [Vec<f32>; 3],
     gauss: GaussTable,
@@ -441,6 +443,7 @@ impl DepthRenderer {
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
             row_mask: Vec::with_capacity(w),
+            row_bits: Vec::with_capacity(w),
             row_f32: Default::default(),
             gauss: GaussTable::new(),
             wall_cache: None,
@@ -1098,6 +1101,9 @@ impl DepthRenderer {
         let [gauss_row, xr, suffix] = &mut self.row_f32;
         gauss_row.clear();
         gauss_row.resize(w, 0.0);
+        let bits_row = &mut self.row_bits;
+        bits_row.clear();
+        bits_row.resize(w, 0);
         for v in 0..h {
             let row = v * w;
             let (zrow, irow) = (&clean[row..row + w], &inv[row..row + w]);
@@ -1111,13 +1117,13 @@ impl DepthRenderer {
                 if w >= 3 {
                     let mid = &mut mask[1..w - 1];
                     for (((m, &l), &c), &r) in mid.iter_mut().zip(&irow[..w - 2]).zip(&irow[1..w - 1]).zip(&irow[2..]) {
-                        *m |= u8::from(inverse_depth_jump(l, r, c, thr)) << 1;
+                        *m |= u32::from(inverse_depth_jump(l, r, c, thr)) << 1;
                     }
                 }
                 if v > 0 && v + 1 < h {
                     let (up, down) = (&inv[row - w..row], &inv[row + w..row + 2 * w]);
                     for (((m, &a), &c), &b) in mask.iter_mut().zip(up).zip(irow).zip(down) {
-                        *m |= u8::from(inverse_depth_jump(a, b, c, thr)) << 1;
+                        *m |= u32::from(inverse_depth_jump(a, b, c, thr)) << 1;
                     }
                 }
             }
@@ -1127,47 +1133,44 @@ impl DepthRenderer {
             let out = &mut data[row..row + w];
             let ctr = pixel_counter(frame_seed, row as u64);
             if random {
-                noise_row::<true>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, out);
+                noise_row::<true>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
             } else {
-                noise_row::<false>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, out);
+                noise_row::<false>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
             }
         }
     }
 }
 
-/// The per-pixel pass of one row, in two loops so that the floating-point part vectorises:
-/// first each pixel's random bits (when `RANDOM`; all zero otherwise, for a model that reads
-/// none) become its Gaussian sample in `gauss_row` and its rejection in `mask` (shadow, edge
-/// dropout where `mask` marks a discontinuity, random dropout), then [`PixelNoise::finish_row`].
-/// `ctr` is the row's first SplitMix64 state; it advances by the increment per pixel, giving
-/// exactly `pixel_hash(frame_seed, row + u)`. Equals [`PixelNoise::apply`] per pixel.
+/// The per-pixel pass of one row, in two loops so that most of it vectorises: first each
+/// pixel's random bits (when `RANDOM`; all zero otherwise, for a model that reads none): the
+/// Gaussian sample into `gauss_row` (a table lookup, scalar) and the low 32 bits (the dropout
+/// decisions) into `bits_row`; then [`PixelNoise::finish_row`]. `ctr` is the row's first
+/// SplitMix64 state; it advances by the increment per pixel, giving exactly
+/// `pixel_hash(frame_seed, row + u)`. Equals [`PixelNoise::apply`] per pixel.
 #[allow(clippy::too_many_arguments)] // one row's buffers and the frame's constants
 #[inline(always)]
 fn noise_row<const RANDOM: bool>(
     zrow: &[f32],
-    mask: &mut [u8],
+    mask: &[u32],
     mut ctr: u64,
     edge_thr: u64,
     px: &PixelNoise,
     gauss: &GaussTable,
     gauss_row: &mut [f32],
+    bits_row: &mut [u32],
     out: &mut [f32],
 ) {
     if RANDOM {
-        for (m, g) in mask.iter_mut().zip(gauss_row.iter_mut()) {
+        for (b, g) in bits_row.iter_mut().zip(gauss_row.iter_mut()) {
             let hsh = splitmix_mix(ctr);
             ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
-            let edge = ((*m & 2) != 0) & ((hsh & 0xFFFF) < edge_thr);
-            *m = ((*m & 1) != 0) as u8 | (edge as u8) | (px.dropped(hsh) as u8);
+            *b = hsh as u32;
             *g = gauss.sample(hsh);
         }
     } else {
-        // no noise, dropout or edge dropout: only the shadow rejects
-        for m in mask.iter_mut() {
-            *m &= 1;
-        }
+        bits_row.fill(0);
     }
-    px.finish_row(zrow, gauss_row, mask, out);
+    px.finish_row(zrow, gauss_row, mask, bits_row, edge_thr, out);
 }
 
 /// Sets bit 0 of `mask` for the pixels of one row in the stereo occlusion shadow: the right
@@ -1180,7 +1183,7 @@ fn noise_row<const RANDOM: bool>(
 /// each quarter then takes the minimum of the quarters to its right into account. The result
 /// equals the plain right-to-left scan: `min` is exact and order-free, and no NaN can occur
 /// (`xr` is finite or +inf). `xr` and `suffix` are scratch.
-fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &mut Vec<f32>, mask: &mut [u8]) {
+fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &mut Vec<f32>, mask: &mut [u32]) {
     let w = zrow.len();
     let quarter = w.div_ceil(4);
     xr.clear();
@@ -1214,7 +1217,7 @@ fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &
             .zip(&xr[range.clone()])
             .zip(&suffix[range])
         {
-            *hid |= u8::from(min(sf, carry) < x - 0.25);
+            *hid |= u32::from(min(sf, carry) < x - 0.25);
         }
         carry = min(carry, m[c]);
     }
@@ -1365,10 +1368,12 @@ impl PixelNoise {
         ((hsh >> 16) & 0xFFFF) < self.drop_thr
     }
 
-    /// [`Self::apply`] for a row, with each pixel's Gaussian sample in `gauss_row` and its
-    /// rejection (dropout, shadow, edge) as non-zero `reject`; rejected and empty pixels get 0.
-    /// Separate loops per stage, without data-dependent branches, so that each vectorises.
-    fn finish_row(&self, zrow: &[f32], gauss_row: &[f32], reject: &[u8], out: &mut [f32]) {
+    /// [`Self::apply`] for a row, with each pixel's Gaussian sample in `gauss_row`, the low 32
+    /// of its random bits in `bits`, and its neighbourhood flags in `mask` (bit 0 shadow, bit 1
+    /// discontinuity, dropped with 16 random bits against `edge_thr`); rejected and empty
+    /// pixels get 0. Separate loops per stage, without data-dependent branches, so that each
+    /// vectorises.
+    fn finish_row(&self, zrow: &[f32], gauss_row: &[f32], mask: &[u32], bits: &[u32], edge_thr: u64, out: &mut [f32]) {
         if self.sigma > 0.0 {
             for (o, (&z, &g)) in out.iter_mut().zip(zrow.iter().zip(gauss_row)) {
                 *o = z + self.sigma * z * z * g;
@@ -1377,13 +1382,9 @@ impl PixelNoise {
             out.copy_from_slice(zrow);
         }
         if self.q > 0.0 {
-            if self.max_r * self.inv_q < (1u32 << 30) as f32 {
-                // `as i32` (one vector instruction) equals `as u32` on [0, 2^31); anything
-                // larger is far above max range and rejected either way
+            if self.max_r * self.inv_q < TWO_POW_21 {
                 for o in out.iter_mut() {
-                    let x = *o * self.inv_q + 0.5;
-                    let x = if x > 0.0 { x } else { 0.0 };
-                    *o = (x as i32) as f32 * self.q;
+                    *o = quantize_fast(*o, self.inv_q, self.q);
                 }
             } else {
                 for o in out.iter_mut() {
@@ -1391,8 +1392,12 @@ impl PixelNoise {
                 }
             }
         }
-        for ((o, &z), &r) in out.iter_mut().zip(zrow).zip(reject) {
-            let kept = (r == 0) & (z > 0.0) & (*o >= self.min_r) & (*o <= self.max_r);
+        // thresholds of 16-bit fields, at most 65536: compared as i32, which vectorises
+        let (edge_thr, drop_thr) = (edge_thr.min(1 << 16) as i32, self.drop_thr.min(1 << 16) as i32);
+        for ((o, &z), (&m, &b)) in out.iter_mut().zip(zrow).zip(mask.iter().zip(bits)) {
+            let edge = ((m & 2) != 0) & (((b & 0xFFFF) as i32) < edge_thr);
+            let dropped = ((b >> 16) as i32) < drop_thr;
+            let kept = ((m & 1) == 0) & !edge & !dropped & (z > 0.0) & (*o >= self.min_r) & (*o <= self.max_r);
             *o = if kept { *o } else { 0.0 };
         }
     }
@@ -1416,6 +1421,26 @@ impl PixelNoise {
             0.0
         }
     }
+}
+
+const TWO_POW_21: f32 = (1u32 << 21) as f32;
+
+/// `((zm / q + 0.5) as u32) as f32 * q` (quantisation to steps of `q`, rounding half up),
+/// exactly, for a model whose max range is below 2^21 steps, in operations that vectorise
+/// (the saturating `as u32` does not): negatives and NaN give 0 as `as u32` does; values
+/// above 2^22 steps are clamped there, which is still far beyond max range, so such a pixel
+/// is rejected either way; below it, adding and removing 2^23 rounds to the nearest integer
+/// exactly and the compare turns that into the truncation.
+#[inline(always)]
+fn quantize_fast(zm: f32, inv_q: f32, q: f32) -> f32 {
+    const TWO_POW_22: f32 = (1u32 << 22) as f32;
+    const TWO_POW_23: f32 = (1u32 << 23) as f32;
+    let x = zm * inv_q + 0.5;
+    let x = if x > 0.0 { x } else { 0.0 };
+    let x = if x < TWO_POW_22 { x } else { TWO_POW_22 };
+    let r = (x + TWO_POW_23) - TWO_POW_23;
+    let t = if r > x { r - 1.0 } else { r };
+    t * q
 }
 
 /// A probability as a threshold on 16 random bits (resolution 1/65536; 1.0 always fires).
