@@ -936,7 +936,7 @@ impl DepthRenderer {
             .zip(col_z.iter_mut())
             .zip(row_d2.iter().zip(row_floor_t.iter()).zip(col_dd.iter()));
         for ((t, z), ((&d2, &t0), &dd)) in rows {
-            if !(d2 < 0.0) {
+            if d2 >= 0.0 || d2.is_nan() {
                 continue;
             }
             let at = || Point2::new(t0 * d0, t0 * d1);
@@ -1211,7 +1211,7 @@ fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &
     }
     let mut carry = f32::INFINITY;
     for c in (0..4).rev() {
-        let range = c * quarter..((c + 1) * quarter).min(w);
+        let range = (c * quarter).min(w)..((c + 1) * quarter).min(w);
         for ((hid, &x), &sf) in mask[range.clone()]
             .iter_mut()
             .zip(&xr[range.clone()])
@@ -2004,6 +2004,124 @@ mod tests {
                     }
                 }
                 assert!(kept > pixels.len() / 2, "only {kept} valid pixels compared");
+            }
+        }
+    }
+
+    /// The level (zero-pitch) column path's shortcuts (floor and carved regions by ray
+    /// interval, side entry of flat prisms) give exactly the per-pixel path's bits, across
+    /// poses that see low box tops from above, steps, a ramp (sloped: exact path), a hole and
+    /// people, with the floor bounded.
+    #[test]
+    fn level_columns_equal_per_pixel_casting_bit_for_bit() {
+        let intr = small();
+        let mut world = crate::hw::sim::procgen::furnished_room(2);
+        for (kind, x, y, yaw) in [
+            (HazardKind::Hole, 2.0, 2.5, 0.3),
+            (HazardKind::Step { height_m: -0.2 }, 3.0, 1.5, 0.0),
+            (HazardKind::Step { height_m: 0.08 }, 1.6, 3.4, 0.9),
+            (HazardKind::Ramp { rise_m: 0.1 }, 2.6, 3.2, 0.7),
+            (HazardKind::Ramp { rise_m: -0.1 }, 4.2, 2.0, -0.4),
+        ] {
+            world.hazards.push(Hazard {
+                kind,
+                center_x_m: x,
+                center_y_m: y,
+                yaw_rad: yaw,
+                length_m: 0.6,
+                width_m: 0.5,
+            });
+        }
+        world.boxes.push(BoxObstacle {
+            center_x_m: 1.9,
+            center_y_m: 2.0,
+            yaw_rad: 0.4,
+            size_x_m: 0.3,
+            size_y_m: 0.5,
+            height_m: 0.06,
+            base_z_m: 0.0,
+        });
+        let people = [Cylinder {
+            x_m: 2.8,
+            y_m: 2.9,
+            radius_m: 0.25,
+            height_m: 1.7,
+        }];
+        let all: Vec<u32> = (0..(intr.width * intr.height) as u32).collect();
+        let mut r = DepthRenderer::new(intr, mount(0.0), DepthNoise::none(0.0, 100.0));
+        assert!(r.zero_pitch);
+        let mut compared = 0;
+        for pose in [
+            Pose2::new(0.9, 2.5, 0.05),
+            Pose2::new(1.4, 1.4, 0.8),
+            Pose2::new(3.5, 2.5, 3.0),
+            Pose2::new(2.5, 4.0, -1.7),
+            Pose2::new(5.0, 1.0, 2.2),
+        ] {
+            let (mut full, mut per_pixel) = (DepthImage::new_invalid(1, 1), DepthImage::new_invalid(1, 1));
+            r.render(&world, &people, pose, &mut ChaCha8Rng::seed_from_u64(1), &mut full);
+            r.render_sparse(
+                &world,
+                &people,
+                pose,
+                &mut ChaCha8Rng::seed_from_u64(1),
+                &all,
+                &mut per_pixel,
+            );
+            for (i, (a, b)) in full.data_m().iter().zip(per_pixel.data_m()).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "{pose:?} pixel {i}: {a} vs {b}");
+                compared += usize::from(*a > 0.0);
+            }
+        }
+        assert!(compared > 50_000, "{compared} valid pixels");
+    }
+
+    /// The stereo shadow's four-chain scan marks exactly what the plain right-to-left running
+    /// minimum marks.
+    #[test]
+    fn shadow_mask_equals_the_plain_scan() {
+        use proptest::prelude::*;
+        let depth = prop_oneof![Just(0.0f32), 0.2f32..10.0, 0.2f32..0.6];
+        let rows = proptest::collection::vec(depth, 1..300);
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(256));
+        runner
+            .run(&(rows, 0.0f32..60.0), |(zrow, fb)| {
+                let irow: Vec<f32> = zrow.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }).collect();
+                let (mut xr, mut suffix, mut mask) = (Vec::new(), Vec::new(), vec![0u32; zrow.len()]);
+                shadow_mask(&zrow, &irow, fb, &mut xr, &mut suffix, &mut mask);
+                let mut min_xr = f32::INFINITY;
+                for u in (0..zrow.len()).rev() {
+                    let x = if zrow[u] > 0.0 {
+                        u as f32 - fb * irow[u]
+                    } else {
+                        f32::INFINITY
+                    };
+                    prop_assert_eq!(mask[u], u32::from(min_xr < x - 0.25), "pixel {}", u);
+                    min_xr = min_xr.min(x);
+                }
+                Ok(())
+            })
+            .unwrap();
+    }
+
+    /// The vectorisable quantisation equals the saturating cast, ties (exact half steps)
+    /// included, for the D435's 1 mm step and others, over and beyond the range.
+    #[test]
+    fn fast_quantisation_equals_the_cast() {
+        for q in [0.001f32, 0.0005, 0.01, 0.1] {
+            let inv_q = 1.0 / q;
+            let exact = |zm: f32| ((zm * inv_q + 0.5) as u32) as f32 * q;
+            let mut zs: Vec<f32> = (0..40_000).map(|k| (k as f32 - 0.5) * q).collect();
+            zs.extend((0..40_000).map(|k| k as f32 * 0.000_37 - 0.5));
+            zs.extend([f32::NAN, -1e9, 1e9, f32::INFINITY, -0.0, 0.0, 4.999_999_5 * q]);
+            for zm in zs {
+                let (a, b) = (quantize_fast(zm, inv_q, q), exact(zm));
+                // beyond 2^22 steps the fast form clamps (such depths are always rejected)
+                if zm.is_nan() || zm * inv_q < (1u32 << 22) as f32 {
+                    assert_eq!(a.to_bits(), b.to_bits(), "q {q} zm {zm}: {a} vs {b}");
+                } else {
+                    assert!(a >= (1u32 << 21) as f32 * q && b >= (1u32 << 21) as f32 * q);
+                }
             }
         }
     }
