@@ -14,10 +14,16 @@
 //! pitch (DPoom's mount) a column's rays all share one horizontal direction, so the 2D part of
 //! every intersection is computed once per column, each primitive is visited only in the rows
 //! whose ray heights can meet its vertical extent (closed form), and only the vertical clip is
-//! per pixel (a column z-buffer keeps the nearest). With pitch, a pixel walks its column's
+//! per pixel (a column z-buffer keeps the nearest). In that level case the floor, carved
+//! regions and the side faces of flat prisms are also decided per column where a margin far
+//! above rounding error proves the per-pixel test's answer (ray-parameter intervals; the exact
+//! test runs in the thin bands where it does not), so the level path gives the per-pixel
+//! path's bits exactly, which a test checks. With pitch, a pixel walks its column's
 //! near-to-far list and stops at the first candidate farther than the nearest hit so far.
 //! Intersections are analytic (oriented prisms with optionally sloped top/bottom, vertical
-//! cylinders, the floor plane); no geometry crate is involved.
+//! cylinders, the floor plane); no geometry crate is involved. The noise pass works per row:
+//! the neighbourhood effects become a mask, then one scalar loop draws each pixel's random
+//! bits and Gaussian sample and one branch-free loop (vectorised) applies the rest.
 //!
 //! Error model ([`DepthNoise`]), after Intel's D400 depth-RMS formula
 //! `rms ≈ z² · subpixel / (fx · baseline)`: Gaussian z-noise with sigma `sigma_at_1m_m · z²`;
