@@ -14,10 +14,16 @@
 //! pitch (DPoom's mount) a column's rays all share one horizontal direction, so the 2D part of
 //! every intersection is computed once per column, each primitive is visited only in the rows
 //! whose ray heights can meet its vertical extent (closed form), and only the vertical clip is
-//! per pixel (a column z-buffer keeps the nearest). With pitch, a pixel walks its column's
+//! per pixel (a column z-buffer keeps the nearest). In that level case the floor, carved
+//! regions and the side faces of flat prisms are also decided per column where a margin far
+//! above rounding error proves the per-pixel test's answer (ray-parameter intervals; the exact
+//! test runs in the thin bands where it does not), so the level path gives the per-pixel
+//! path's bits exactly, which a test checks. With pitch, a pixel walks its column's
 //! near-to-far list and stops at the first candidate farther than the nearest hit so far.
 //! Intersections are analytic (oriented prisms with optionally sloped top/bottom, vertical
-//! cylinders, the floor plane); no geometry crate is involved.
+//! cylinders, the floor plane); no geometry crate is involved. The noise pass works per row:
+//! the neighbourhood effects become a mask, then one scalar loop draws each pixel's random
+//! bits and Gaussian sample and one branch-free loop (vectorised) applies the rest.
 //!
 //! Error model ([`DepthNoise`]), after Intel's D400 depth-RMS formula
 //! `rms ≈ z² · subpixel / (fx · baseline)`: Gaussian z-noise with sigma `sigma_at_1m_m · z²`;
@@ -377,14 +383,18 @@ pub struct DepthRenderer {
     /// Column lists of primitive indices, flattened.
     col_start: Vec<u32>,
     col_items: Vec<u32>,
-    scratch_hits: Vec<(u32, Hit2)>,
-    /// Clean depth, column-major (u * height + v); 0 = no return.
-    clean_t: Vec<f32>,
+    scratch: ColumnScratch,
+    /// Clean depth, row-major; 0 = no return.
     clean: Vec<f32>,
     /// Inverse clean depth (0 = no return), for the discontinuity test.
     inv: Vec<f32>,
-    /// One row's stereo-shadow mask (scratch of the noise pass).
-    row_hidden: Vec<bool>,
+    /// One row's neighbourhood mask (scratch of the noise pass): bit 0 stereo shadow, bit 1
+    /// depth discontinuity.
+    row_mask: Vec<u32>,
+    /// Row scratch of the noise pass: the low 32 random bits per pixel.
+    row_bits: Vec<u32>,
+    /// Row scratch of the noise pass: Gaussian samples, and the shadow's `xr` and suffix minima.
+    row_f32: [Vec<f32>; 3],
     gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
@@ -435,11 +445,12 @@ impl DepthRenderer {
             carved: Vec::new(),
             col_start: Vec::new(),
             col_items: Vec::new(),
-            scratch_hits: Vec::new(),
-            clean_t: vec![0.0; w * h],
+            scratch: ColumnScratch::default(),
             clean: vec![0.0; w * h],
             inv: Vec::with_capacity(w * h),
-            row_hidden: Vec::with_capacity(w),
+            row_mask: Vec::with_capacity(w),
+            row_bits: Vec::with_capacity(w),
+            row_f32: Default::default(),
             gauss: GaussTable::new(),
             wall_cache: None,
         }
@@ -482,19 +493,7 @@ impl DepthRenderer {
         let Some(frame_seed) = self.begin_frame(rng, out) else {
             return;
         };
-        let (w, h) = (self.cols.len(), self.rows_b.len());
         self.render_clean(world, people, world_from_base);
-        // transpose column-major clean depth into row-major, 16 columns (one cache line of
-        // output) at a time
-        for u0 in (0..w).step_by(16) {
-            let u1 = (u0 + 16).min(w);
-            for v in 0..h {
-                let dst = &mut self.clean[v * w + u0..v * w + u1];
-                for (k, z) in dst.iter_mut().enumerate() {
-                    *z = self.clean_t[(u0 + k) * h + v];
-                }
-            }
-        }
         self.apply_noise(frame_seed, out);
     }
 
@@ -856,74 +855,172 @@ impl DepthRenderer {
         Self::visible_z(g, d, t, n)
     }
 
-    /// Ray casts the clean z-depth into `clean_t` (column-major); 0 = no return.
+    /// Ray casts the clean z-depth into `clean` (row-major); 0 = no return.
+    ///
+    /// One column at a time into column scratch (its nearest hit so far and that hit's z-depth,
+    /// 0 when grazing), then stored into the row-major image: the column's 480 strided stores
+    /// touch 480 cache lines that stay cached for the next 15 columns, which is cheaper than
+    /// a column-major image and a transpose.
     fn render_clean(&mut self, world: &World, people: &[Cylinder], pose: Pose2) {
         let g = self.frame_geom(world, people, pose);
-        let oz = g.oz;
-        let h = self.rows_b.len();
-        let (s, c) = (g.sin_p, g.cos_p);
-        let mut hits = std::mem::take(&mut self.scratch_hits);
-        let mut clean_t = std::mem::take(&mut self.clean_t);
-        let mut col_t = vec![f64::INFINITY; h];
-        let mut col_n = vec![[0.0f64; 3]; h];
-        for (u, col) in self.cols.iter().enumerate() {
-            let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        let (w, h) = (self.cols.len(), self.rows_b.len());
+        let mut sc = std::mem::take(&mut self.scratch);
+        let mut clean = std::mem::take(&mut self.clean);
+        clean.resize(w * h, 0.0);
+        sc.begin_frame(&g, &self.rows_b);
+        for u in 0..w {
             if self.zero_pitch {
-                // One horizontal direction for the whole column: 2D parts once.
-                hits.clear();
-                for &i in items {
-                    if let Some(h2) = self.prims[i as usize].shape.hit2(1.0, -col.a) {
-                        hits.push((i, h2));
-                    }
-                }
-            }
-            // Pass 1: the floor (and carved regions) per row.
-            for (v, &b) in self.rows_b.iter().enumerate() {
-                (col_t[v], col_n[v]) = self.floor_hit(&g, Self::ray(&g, col.a, b));
-            }
-            // Pass 2: the primitives.
-            if self.zero_pitch {
-                // Each primitive can only be hit in the rows whose ray heights can meet
-                // its vertical extent somewhere along its horizontal interval [t1, t2]: with
-                // z(t) = oz - b t that is b in [(oz - top)/t, (oz - bottom)/t] for some t.
-                for (i, h2) in hits.iter() {
-                    let p = &self.prims[*i as usize];
-                    let (t1, t2) = (h2.t_in.max(1e-9), h2.t_out);
-                    let (bot, top) = p.z_bounds();
-                    let b_lo = ((oz - top) / t1).min((oz - top) / t2);
-                    let b_hi = ((oz - bot) / t1).max((oz - bot) / t2);
-                    let v_lo = (self.intr.cy + self.intr.fy * b_lo).floor() - 1.0;
-                    let v_hi = (self.intr.cy + self.intr.fy * b_hi).ceil() + 1.0;
-                    if v_hi < 0.0 || v_lo > (h - 1) as f64 || v_lo.is_nan() || v_hi.is_nan() {
-                        continue;
-                    }
-                    let (v0, v1) = (v_lo.max(0.0) as usize, (v_hi as usize).min(h - 1));
-                    for v in v0..=v1 {
-                        if h2.t_in >= col_t[v] {
-                            continue;
-                        }
-                        let dz = -s - c * self.rows_b[v];
-                        if let Some((t_in, n_in, t_out, _)) = p.clip(h2, oz, dz) {
-                            if t_in > 0.0 && t_in < col_t[v] && t_in <= t_out {
-                                col_t[v] = t_in;
-                                col_n[v] = n_in;
-                            }
-                        }
-                    }
-                }
+                self.cast_column_level(&g, u, &mut sc);
             } else {
-                for (v, &b) in self.rows_b.iter().enumerate() {
-                    (col_t[v], col_n[v]) = self.prims_hit(items, &g, Self::ray(&g, col.a, b), (col_t[v], col_n[v]));
-                }
+                self.cast_column_pitched(&g, u, &mut sc);
             }
-            // Pass 3: grazing incidence, output.
-            let out_col = &mut clean_t[u * h..(u + 1) * h];
-            for (v, &b) in self.rows_b.iter().enumerate() {
-                out_col[v] = Self::visible_z(&g, Self::ray(&g, col.a, b), col_t[v], col_n[v]);
+            for (dst, &z) in clean[u..].iter_mut().step_by(w).zip(&sc.col_z) {
+                *dst = z;
             }
         }
-        self.scratch_hits = hits;
-        self.clean_t = clean_t;
+        self.scratch = sc;
+        self.clean = clean;
+    }
+
+    /// One column with the camera pitched: every pixel walks the column's near-to-far list with
+    /// its own ray.
+    fn cast_column_pitched(&self, g: &FrameGeom, u: usize, sc: &mut ColumnScratch) {
+        let a = self.cols[u].a;
+        let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        for ((z, &d0), &d2) in sc.col_z.iter_mut().zip(&sc.row_d0).zip(&sc.row_d2) {
+            let d = [d0, -a, d2];
+            let (t, n) = self.prims_hit(items, g, d, self.floor_hit(g, d));
+            *z = Self::visible_z(g, d, t, n);
+        }
+    }
+
+    /// One column with zero pitch (DPoom's mount): all its rays share one horizontal direction
+    /// `(1, -a)`, so the 2D part of every intersection, and which stretch of the ray lies over
+    /// the floor or a carved region, is computed once per column. Each primitive is visited
+    /// only in the rows whose ray heights can meet its vertical extent (closed form), and where
+    /// a flat-topped primitive is clearly entered through its side the per-pixel work is a
+    /// compare and a store. Results are bit-identical to the per-pixel path ([`Self::cast_pixel`]):
+    /// every shortcut is taken only where a margin far above rounding error proves the exact
+    /// test's answer, and the exact test runs otherwise.
+    fn cast_column_level(&self, g: &FrameGeom, u: usize, sc: &mut ColumnScratch) {
+        let a = self.cols[u].a;
+        let items = &self.col_items[self.col_start[u] as usize..self.col_start[u + 1] as usize];
+        let h = self.rows_b.len();
+        let oz = g.oz;
+        // zero pitch: every row's ray has x component cos(0) - sin(0)·b = 1 exactly
+        let (d0, d1) = (1.0, -a);
+        let ColumnScratch {
+            row_d2,
+            row_floor_t,
+            col_t,
+            col_z,
+            col_dd,
+            hits,
+            carved,
+            ..
+        } = sc;
+        hits.clear();
+        for &i in items {
+            if let Some(h2) = self.prims[i as usize].shape.hit2(d0, d1) {
+                hits.push((i, h2));
+            }
+        }
+        carved.clear();
+        for cv in &self.carved {
+            carved.push((RayInRect::new(&cv.rect, d0, d1), cv.prim.shape.hit2(d0, d1)));
+        }
+        let floor = g.floor_rect.map(|r| (r, RayInRect::new(&r, d0, d1)));
+        let dd_h = d0 * d0 + d1 * d1;
+        // Pass 1: the floor (and carved regions) per row, as `floor_hit` does.
+        col_t.fill(f64::INFINITY);
+        col_z.fill(0.0);
+        for (dd, &d2) in col_dd.iter_mut().zip(row_d2.iter()) {
+            *dd = dd_h + d2 * d2;
+        }
+        let rows = col_t
+            .iter_mut()
+            .zip(col_z.iter_mut())
+            .zip(row_d2.iter().zip(row_floor_t.iter()).zip(col_dd.iter()));
+        for ((t, z), ((&d2, &t0), &dd)) in rows {
+            if d2 >= 0.0 || d2.is_nan() {
+                continue;
+            }
+            let at = || Point2::new(t0 * d0, t0 * d1);
+            if let Some((r, cls)) = &floor {
+                if !cls.contains(t0, || r.contains(at())) {
+                    continue;
+                }
+            }
+            let mut carved_hit = None;
+            for (ci, (cls, h2)) in carved.iter().enumerate() {
+                if cls.contains(t0, || self.carved[ci].rect.contains(at())) {
+                    if let Some(h2) = h2 {
+                        if let Some((_, _, t_exit, n_exit)) = self.carved[ci].prim.clip(h2, oz, d2) {
+                            carved_hit = Some((t_exit.max(t0), n_exit));
+                        }
+                    }
+                    break;
+                }
+            }
+            (*t, *z) = match carved_hit {
+                Some((tc, n)) => (tc, Self::visible_z(g, [d0, d1, d2], tc, n)),
+                // the floor normal (0, 0, 1): n·d = d2 and |n|² = 1 exactly, as in `visible_z`
+                None if d2 * d2 >= g.cos_limit_sq * dd => (t0, t0 as f32),
+                None => (t0, 0.0),
+            };
+        }
+        // Pass 2: the primitives. Each can only be hit in the rows whose ray heights can meet
+        // its vertical extent somewhere along its horizontal interval [t1, t2]: with
+        // z(t) = oz - b t that is b in [(oz - top)/t, (oz - bottom)/t] for some t.
+        for (i, h2) in hits.iter() {
+            let p = &self.prims[*i as usize];
+            let (t1, t2) = (h2.t_in.max(1e-9), h2.t_out);
+            let (bot, top) = p.z_bounds();
+            let b_lo = ((oz - top) / t1).min((oz - top) / t2);
+            let b_hi = ((oz - bot) / t1).max((oz - bot) / t2);
+            let v_lo = (self.intr.cy + self.intr.fy * b_lo).floor() - 1.0;
+            let v_hi = (self.intr.cy + self.intr.fy * b_hi).ceil() + 1.0;
+            if v_hi < 0.0 || v_lo > (h - 1) as f64 || v_lo.is_nan() || v_hi.is_nan() {
+                continue;
+            }
+            let (v0, v1) = (v_lo.max(0.0) as usize, (v_hi as usize).min(h - 1));
+            // The side-entry shortcut: a flat top and bottom, entered in front of the camera.
+            // Then the exact clip keeps (t_in, side normal) whenever the ray's height at t_in
+            // is inside (bot, top); `margin` bounds the rounding of that height (1e-12
+            // relative, where the arithmetic's error is about 1e-15).
+            let side = p.bot_k == 0.0 && p.top_k == 0.0 && h2.t_in > 0.0;
+            let t_in = h2.t_in;
+            let margin0 = 1e-12 * (1.0 + oz.abs() + bot.abs() + top.abs());
+            // the side normal's incidence terms, as `visible_z` evaluates them for n = (n0, n1, 0)
+            let nd = h2.n_in[0] * d0 + h2.n_in[1] * d1;
+            let side_nd2 = nd * nd;
+            let side_lim = g.cos_limit_sq * (h2.n_in[0] * h2.n_in[0] + h2.n_in[1] * h2.n_in[1]);
+            let rows = col_t[v0..=v1]
+                .iter_mut()
+                .zip(col_z[v0..=v1].iter_mut())
+                .zip(row_d2[v0..=v1].iter().zip(col_dd[v0..=v1].iter()));
+            for ((t, z), (&dz, &dd)) in rows {
+                if t_in >= *t {
+                    continue;
+                }
+                if side {
+                    let dzt = dz * t_in;
+                    let z_at = oz + dzt;
+                    let margin = margin0 + 1e-12 * dzt.abs();
+                    if z_at > bot + margin && z_at < top - margin {
+                        *t = t_in;
+                        *z = if side_nd2 >= side_lim * dd { t_in as f32 } else { 0.0 };
+                        continue;
+                    }
+                }
+                if let Some((tc, n, t_out, _)) = p.clip(h2, oz, dz) {
+                    if tc > 0.0 && tc < *t && tc <= t_out {
+                        *t = tc;
+                        *z = Self::visible_z(g, [d0, d1, dz], tc, n);
+                    }
+                }
+            }
+        }
     }
 
     /// Renders only the listed pixels (row-major indices `v * width + u`, e.g. the samples of
@@ -972,10 +1069,12 @@ impl DepthRenderer {
 
     /// Turns `clean` into the measured image: shadow, edges, noise, quantisation, range, dropout.
     ///
-    /// One pass per row, right to left (the occlusion shadow is a running minimum from the
-    /// right). Every random choice of a pixel comes from one counter-based hash of (frame seed,
-    /// pixel index), so the result does not depend on the order pixels are visited in and costs
-    /// a few integer operations instead of a stream generator's state updates.
+    /// Per row: the neighbourhood effects first, as a per-pixel mask (the occlusion shadow is a
+    /// running minimum from the right; the discontinuity test reads the rows above and below),
+    /// then one pass that draws each pixel's random bits and applies the per-pixel model. Every
+    /// random choice of a pixel comes from one counter-based hash of (frame seed, pixel index),
+    /// so the result does not depend on the order pixels are visited in and costs a few integer
+    /// operations instead of a stream generator's state updates.
     fn apply_noise(&mut self, frame_seed: u64, out: &mut DepthImage) {
         let n = &self.noise;
         let (w, h) = (self.cols.len(), self.rows_b.len());
@@ -999,49 +1098,233 @@ impl DepthRenderer {
         let edge_thr = prob_threshold(n.edge_dropout);
         let px = PixelNoise::new(n);
         let gauss = &self.gauss;
-        let hidden = &mut self.row_hidden;
-        hidden.clear();
-        hidden.resize(w, false);
-        // Written without data-dependent branches: a random 50% edge test and the shadow's
-        // hidden/visible pattern are unpredictable, and mispredictions were most of this pass.
+        // Without noise and random dropout no pixel reads its random bits (edge dropout is
+        // off too, or `edge_thr` would be read), so they need not be drawn.
+        let random = px.sigma > 0.0 || px.drop_thr > 0 || edges;
+        let mask = &mut self.row_mask;
+        mask.clear();
+        mask.resize(w, 0);
+        let [gauss_row, xr, suffix] = &mut self.row_f32;
+        gauss_row.clear();
+        gauss_row.resize(w, 0.0);
+        let bits_row = &mut self.row_bits;
+        bits_row.clear();
+        bits_row.resize(w, 0);
         for v in 0..h {
             let row = v * w;
             let (zrow, irow) = (&clean[row..row + w], &inv[row..row + w]);
-            // Stereo occlusion shadow: the right imager (baseline to the +x side) cannot see a
-            // point if a nearer point to its right maps onto the same right-image column. A
-            // running minimum from the right; pixels without a return do not take part.
+            mask.fill(0);
             if shadow {
-                let mut min_xr = f32::INFINITY;
-                for u in (0..w).rev() {
-                    let xr = if zrow[u] > 0.0 {
-                        u as f32 - fb * irow[u]
-                    } else {
-                        f32::INFINITY
-                    };
-                    hidden[u] = min_xr < xr - 0.25;
-                    min_xr = min_xr.min(xr);
+                shadow_mask(zrow, irow, fb, xr, suffix, mask);
+            }
+            if edges {
+                // Discontinuities: the second difference of inverse depth to both neighbours
+                // along the row or the column, where those neighbours exist and have returns.
+                if w >= 3 {
+                    let mid = &mut mask[1..w - 1];
+                    for (((m, &l), &c), &r) in mid.iter_mut().zip(&irow[..w - 2]).zip(&irow[1..w - 1]).zip(&irow[2..]) {
+                        *m |= u32::from(inverse_depth_jump(l, r, c, thr)) << 1;
+                    }
+                }
+                if v > 0 && v + 1 < h {
+                    let (up, down) = (&inv[row - w..row], &inv[row + w..row + 2 * w]);
+                    for (((m, &a), &c), &b) in mask.iter_mut().zip(up).zip(irow).zip(down) {
+                        *m |= u32::from(inverse_depth_jump(a, b, c, thr)) << 1;
+                    }
                 }
             }
-            // Discontinuities: the second difference of inverse depth to both neighbours along
-            // the row or the column, where those neighbours exist and have returns.
-            let jump = |a: f32, b: f32, wi: f32| (a > 0.0) & (b > 0.0) & ((a - 2.0 * wi + b).abs() > thr * wi);
-            let up = if v > 0 { &inv[row - w..row] } else { irow };
-            let down = if v + 1 < h { &inv[row + w..row + 2 * w] } else { irow };
-            let vertical = v > 0 && v + 1 < h;
+            // Written without data-dependent branches: a random 50% edge test and the shadow's
+            // hidden/visible pattern are unpredictable. The hash counter advances by the
+            // SplitMix64 increment per pixel, exactly `pixel_hash(frame_seed, row + u)`.
             let out = &mut data[row..row + w];
-            for u in 0..w {
-                let z = zrow[u];
-                let hsh = pixel_hash(frame_seed, (row + u) as u64);
-                let edge = edges && {
-                    let wi = irow[u];
-                    let (l, r) = (irow[u.saturating_sub(1)], irow[(u + 1).min(w - 1)]);
-                    let horizontal = (u > 0) & (u + 1 < w) & jump(l, r, wi);
-                    ((hsh & 0xFFFF) < edge_thr) & (horizontal | (vertical & jump(up[u], down[u], wi)))
-                };
-                let keep = (z > 0.0) & !(shadow & hidden[u]) & !edge;
-                let zm = px.apply(z, hsh, gauss);
-                out[u] = if keep { zm } else { 0.0 };
+            let ctr = pixel_counter(frame_seed, row as u64);
+            if random {
+                noise_row::<true>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
+            } else {
+                noise_row::<false>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
             }
+        }
+    }
+}
+
+/// The per-pixel pass of one row, in two loops so that most of it vectorises: first each
+/// pixel's random bits (when `RANDOM`; all zero otherwise, for a model that reads none): the
+/// Gaussian sample into `gauss_row` (a table lookup, scalar) and the low 32 bits (the dropout
+/// decisions) into `bits_row`; then [`PixelNoise::finish_row`]. `ctr` is the row's first
+/// SplitMix64 state; it advances by the increment per pixel, giving exactly
+/// `pixel_hash(frame_seed, row + u)`. Equals [`PixelNoise::apply`] per pixel.
+#[allow(clippy::too_many_arguments)] // one row's buffers and the frame's constants
+#[inline(always)]
+fn noise_row<const RANDOM: bool>(
+    zrow: &[f32],
+    mask: &[u32],
+    mut ctr: u64,
+    edge_thr: u64,
+    px: &PixelNoise,
+    gauss: &GaussTable,
+    gauss_row: &mut [f32],
+    bits_row: &mut [u32],
+    out: &mut [f32],
+) {
+    if RANDOM {
+        for (b, g) in bits_row.iter_mut().zip(gauss_row.iter_mut()) {
+            let hsh = splitmix_mix(ctr);
+            ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
+            *b = hsh as u32;
+            *g = gauss.sample(hsh);
+        }
+    } else {
+        bits_row.fill(0);
+    }
+    px.finish_row(zrow, gauss_row, mask, bits_row, edge_thr, out);
+}
+
+/// Sets bit 0 of `mask` for the pixels of one row in the stereo occlusion shadow: the right
+/// imager (baseline `fb / fx` to the +x side) cannot see a point if a nearer point to its right
+/// maps onto the same right-image column, `xr = u - fx·B/z`. A running minimum of `xr` from the
+/// right; pixels without a return do not take part.
+///
+/// The running minimum is a serial chain of dependent `min`s. The row is cut into four
+/// quarters scanned in the same loop (four independent chains that overlap in the pipeline);
+/// each quarter then takes the minimum of the quarters to its right into account. The result
+/// equals the plain right-to-left scan: `min` is exact and order-free, and no NaN can occur
+/// (`xr` is finite or +inf). `xr` and `suffix` are scratch.
+fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &mut Vec<f32>, mask: &mut [u32]) {
+    let w = zrow.len();
+    let quarter = w.div_ceil(4);
+    xr.clear();
+    xr.extend(zrow.iter().zip(irow).enumerate().map(
+        |(u, (&z, &i))| {
+            if z > 0.0 {
+                u as f32 - fb * i
+            } else {
+                f32::INFINITY
+            }
+        },
+    ));
+    // pixels past the row's end never take part
+    xr.resize(4 * quarter, f32::INFINITY);
+    suffix.clear();
+    suffix.resize(4 * quarter, f32::INFINITY);
+    let min = |a: f32, b: f32| if a < b { a } else { b };
+    let mut m = [f32::INFINITY; 4];
+    for k in (0..quarter).rev() {
+        for (c, mc) in m.iter_mut().enumerate() {
+            let u = c * quarter + k;
+            suffix[u] = *mc;
+            *mc = min(*mc, xr[u]);
+        }
+    }
+    let mut carry = f32::INFINITY;
+    for c in (0..4).rev() {
+        let range = (c * quarter).min(w)..((c + 1) * quarter).min(w);
+        for ((hid, &x), &sf) in mask[range.clone()]
+            .iter_mut()
+            .zip(&xr[range.clone()])
+            .zip(&suffix[range])
+        {
+            *hid |= u32::from(min(sf, carry) < x - 0.25);
+        }
+        carry = min(carry, m[c]);
+    }
+}
+
+/// True when the pixel with inverse depth `c` sits on a depth discontinuity between neighbours
+/// `a` and `b` (both with returns): the second difference exceeds `thr` of its inverse depth.
+#[inline]
+fn inverse_depth_jump(a: f32, b: f32, c: f32, thr: f32) -> bool {
+    (a > 0.0) & (b > 0.0) & ((a - 2.0 * c + b).abs() > thr * c)
+}
+
+/// The full renderer's reusable buffers: per-row ray tables of the frame and one column's
+/// z-buffer.
+#[derive(Debug, Clone, Default)]
+struct ColumnScratch {
+    /// Per row: the ray's x and z components in the camera's horizontal frame (see
+    /// [`DepthRenderer::ray`]; they do not depend on the column) and where it meets the floor
+    /// plane, `-oz / d2` (infinite when it does not descend).
+    row_d0: Vec<f64>,
+    row_d2: Vec<f64>,
+    row_floor_t: Vec<f64>,
+    /// The column's nearest hit so far per row, its z-depth as output (0 = none or grazing)
+    /// and the ray's squared length.
+    col_t: Vec<f64>,
+    col_z: Vec<f32>,
+    col_dd: Vec<f64>,
+    /// The column's candidates that its horizontal direction meets, with that intersection.
+    hits: Vec<(u32, Hit2)>,
+    /// Per carved region: where the column's floor points lie in it, and the 2D intersection.
+    carved: Vec<(RayInRect, Option<Hit2>)>,
+}
+
+impl ColumnScratch {
+    fn begin_frame(&mut self, g: &FrameGeom, rows_b: &[f64]) {
+        let h = rows_b.len();
+        self.row_d0.clear();
+        self.row_d2.clear();
+        self.row_floor_t.clear();
+        for &b in rows_b {
+            // the same expressions as `DepthRenderer::ray` and `floor_hit`, for identical bits
+            let [d0, _, d2] = DepthRenderer::ray(g, 0.0, b);
+            self.row_d0.push(d0);
+            self.row_d2.push(d2);
+            self.row_floor_t.push(if d2 < 0.0 { -g.oz / d2 } else { f64::INFINITY });
+        }
+        self.col_t.resize(h, f64::INFINITY);
+        self.col_z.resize(h, 0.0);
+        self.col_dd.resize(h, 0.0);
+    }
+}
+
+/// Which points `t·(dx, dy)` of a horizontal ray lie in a rectangle, as parameter intervals:
+/// surely inside for t in `[in_lo, in_hi]`, surely outside below `out_lo` or above `out_hi`
+/// (intervals of the rectangle shrunk and grown by a margin far above rounding error), and
+/// undecided in the thin bands between, where the caller runs the exact point test.
+#[derive(Debug, Clone, Copy)]
+struct RayInRect {
+    in_lo: f64,
+    in_hi: f64,
+    out_lo: f64,
+    out_hi: f64,
+}
+
+impl RayInRect {
+    fn new(r: &Rect2, dx: f64, dy: f64) -> Self {
+        let margin = 1e-9 * (1.0 + r.cx.abs() + r.cy.abs() + r.hx + r.hy);
+        let interval = |grow: f64| {
+            let (hx, hy) = (r.hx + grow, r.hy + grow);
+            if hx <= 0.0 || hy <= 0.0 {
+                return None;
+            }
+            let s = Shape::Rect {
+                cx: r.cx,
+                cy: r.cy,
+                cos: r.cos,
+                sin: r.sin,
+                hx,
+                hy,
+            };
+            s.hit2(dx, dy).map(|h| (h.t_in, h.t_out))
+        };
+        let (in_lo, in_hi) = interval(-margin).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+        let (out_lo, out_hi) = interval(margin).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+        Self {
+            in_lo,
+            in_hi,
+            out_lo,
+            out_hi,
+        }
+    }
+
+    /// Whether the point at `t` is in the rectangle; `exact` decides the undecided bands.
+    #[inline]
+    fn contains(&self, t: f64, exact: impl FnOnce() -> bool) -> bool {
+        if t >= self.in_lo && t <= self.in_hi {
+            true
+        } else if t < self.out_lo || t > self.out_hi {
+            false
+        } else {
+            exact()
         }
     }
 }
@@ -1085,6 +1368,46 @@ impl PixelNoise {
         }
     }
 
+    /// Random dropout from the pixel's random bits (16..32).
+    #[inline]
+    fn dropped(&self, hsh: u64) -> bool {
+        ((hsh >> 16) & 0xFFFF) < self.drop_thr
+    }
+
+    /// [`Self::apply`] for a row, with each pixel's Gaussian sample in `gauss_row`, the low 32
+    /// of its random bits in `bits`, and its neighbourhood flags in `mask` (bit 0 shadow, bit 1
+    /// discontinuity, dropped with 16 random bits against `edge_thr`); rejected and empty
+    /// pixels get 0. Separate loops per stage, without data-dependent branches, so that each
+    /// vectorises.
+    fn finish_row(&self, zrow: &[f32], gauss_row: &[f32], mask: &[u32], bits: &[u32], edge_thr: u64, out: &mut [f32]) {
+        if self.sigma > 0.0 {
+            for (o, (&z, &g)) in out.iter_mut().zip(zrow.iter().zip(gauss_row)) {
+                *o = z + self.sigma * z * z * g;
+            }
+        } else {
+            out.copy_from_slice(zrow);
+        }
+        if self.q > 0.0 {
+            if self.max_r * self.inv_q < TWO_POW_21 {
+                for o in out.iter_mut() {
+                    *o = quantize_fast(*o, self.inv_q, self.q);
+                }
+            } else {
+                for o in out.iter_mut() {
+                    *o = ((*o * self.inv_q + 0.5) as u32) as f32 * self.q;
+                }
+            }
+        }
+        // thresholds of 16-bit fields, at most 65536: compared as i32, which vectorises
+        let (edge_thr, drop_thr) = (edge_thr.min(1 << 16) as i32, self.drop_thr.min(1 << 16) as i32);
+        for ((o, &z), (&m, &b)) in out.iter_mut().zip(zrow).zip(mask.iter().zip(bits)) {
+            let edge = ((m & 2) != 0) & (((b & 0xFFFF) as i32) < edge_thr);
+            let dropped = ((b >> 16) as i32) < drop_thr;
+            let kept = ((m & 1) == 0) & !edge & !dropped & (z > 0.0) & (*o >= self.min_r) & (*o <= self.max_r);
+            *o = if kept { *o } else { 0.0 };
+        }
+    }
+
     /// Noise, quantisation, random dropout and range limits for clean depth `z` > 0 with the
     /// pixel's random bits `hsh` (bits 0..16 are the edge test's, 16..32 dropout, 32..64 noise).
     #[inline]
@@ -1097,13 +1420,33 @@ impl PixelNoise {
             // zm > 0 here or it is rejected below; `as u32` saturates
             zm = ((zm * self.inv_q + 0.5) as u32) as f32 * self.q;
         }
-        let dropped = ((hsh >> 16) & 0xFFFF) < self.drop_thr;
-        if dropped || !(self.min_r..=self.max_r).contains(&zm) {
-            0.0
-        } else {
+        let kept = !self.dropped(hsh) & (zm >= self.min_r) & (zm <= self.max_r);
+        if kept {
             zm
+        } else {
+            0.0
         }
     }
+}
+
+const TWO_POW_21: f32 = (1u32 << 21) as f32;
+
+/// `((zm / q + 0.5) as u32) as f32 * q` (quantisation to steps of `q`, rounding half up),
+/// exactly, for a model whose max range is below 2^21 steps, in operations that vectorise
+/// (the saturating `as u32` does not): negatives and NaN give 0 as `as u32` does; values
+/// above 2^22 steps are clamped there, which is still far beyond max range, so such a pixel
+/// is rejected either way; below it, adding and removing 2^23 rounds to the nearest integer
+/// exactly and the compare turns that into the truncation.
+#[inline(always)]
+fn quantize_fast(zm: f32, inv_q: f32, q: f32) -> f32 {
+    const TWO_POW_22: f32 = (1u32 << 22) as f32;
+    const TWO_POW_23: f32 = (1u32 << 23) as f32;
+    let x = zm * inv_q + 0.5;
+    let x = if x > 0.0 { x } else { 0.0 };
+    let x = if x < TWO_POW_22 { x } else { TWO_POW_22 };
+    let r = (x + TWO_POW_23) - TWO_POW_23;
+    let t = if r > x { r - 1.0 } else { r };
+    t * q
 }
 
 /// A probability as a threshold on 16 random bits (resolution 1/65536; 1.0 always fires).
@@ -1111,10 +1454,25 @@ fn prob_threshold(p: f64) -> u64 {
     (p.clamp(0.0, 1.0) * 65536.0).round() as u64
 }
 
+/// The SplitMix64 counter increment (the golden ratio in 64 bits).
+const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
 /// SplitMix64 at counter `i` of stream `seed`: independent 64 random bits per pixel.
 #[inline]
 fn pixel_hash(seed: u64, i: u64) -> u64 {
-    let mut x = seed.wrapping_add(i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    splitmix_mix(pixel_counter(seed, i))
+}
+
+/// The SplitMix64 state for counter `i` of stream `seed`; the state for `i + 1` is this plus
+/// [`SPLITMIX_GAMMA`].
+#[inline]
+fn pixel_counter(seed: u64, i: u64) -> u64 {
+    seed.wrapping_add(i.wrapping_add(1).wrapping_mul(SPLITMIX_GAMMA))
+}
+
+/// SplitMix64's output function.
+#[inline]
+fn splitmix_mix(mut x: u64) -> u64 {
     x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     x ^ (x >> 31)
@@ -1146,7 +1504,9 @@ impl GaussTable {
     #[inline]
     fn sample(&self, hsh: u64) -> f32 {
         let k = (hsh >> (64 - Self::BITS)) as usize;
-        let frac = ((hsh >> 32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
+        // u32 -> f32 is one instruction where u64 -> f32 is not; the value is exact either way
+        let frac =
+            (((hsh >> 32) as u32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
         let (a, slope) = self.cells[k];
         a + slope * frac
     }
@@ -1650,6 +2010,124 @@ mod tests {
                     }
                 }
                 assert!(kept > pixels.len() / 2, "only {kept} valid pixels compared");
+            }
+        }
+    }
+
+    /// The level (zero-pitch) column path's shortcuts (floor and carved regions by ray
+    /// interval, side entry of flat prisms) give exactly the per-pixel path's bits, across
+    /// poses that see low box tops from above, steps, a ramp (sloped: exact path), a hole and
+    /// people, with the floor bounded.
+    #[test]
+    fn level_columns_equal_per_pixel_casting_bit_for_bit() {
+        let intr = small();
+        let mut world = crate::hw::sim::procgen::furnished_room(2);
+        for (kind, x, y, yaw) in [
+            (HazardKind::Hole, 2.0, 2.5, 0.3),
+            (HazardKind::Step { height_m: -0.2 }, 3.0, 1.5, 0.0),
+            (HazardKind::Step { height_m: 0.08 }, 1.6, 3.4, 0.9),
+            (HazardKind::Ramp { rise_m: 0.1 }, 2.6, 3.2, 0.7),
+            (HazardKind::Ramp { rise_m: -0.1 }, 4.2, 2.0, -0.4),
+        ] {
+            world.hazards.push(Hazard {
+                kind,
+                center_x_m: x,
+                center_y_m: y,
+                yaw_rad: yaw,
+                length_m: 0.6,
+                width_m: 0.5,
+            });
+        }
+        world.boxes.push(BoxObstacle {
+            center_x_m: 1.9,
+            center_y_m: 2.0,
+            yaw_rad: 0.4,
+            size_x_m: 0.3,
+            size_y_m: 0.5,
+            height_m: 0.06,
+            base_z_m: 0.0,
+        });
+        let people = [Cylinder {
+            x_m: 2.8,
+            y_m: 2.9,
+            radius_m: 0.25,
+            height_m: 1.7,
+        }];
+        let all: Vec<u32> = (0..(intr.width * intr.height) as u32).collect();
+        let mut r = DepthRenderer::new(intr, mount(0.0), DepthNoise::none(0.0, 100.0));
+        assert!(r.zero_pitch);
+        let mut compared = 0;
+        for pose in [
+            Pose2::new(0.9, 2.5, 0.05),
+            Pose2::new(1.4, 1.4, 0.8),
+            Pose2::new(3.5, 2.5, 3.0),
+            Pose2::new(2.5, 4.0, -1.7),
+            Pose2::new(5.0, 1.0, 2.2),
+        ] {
+            let (mut full, mut per_pixel) = (DepthImage::new_invalid(1, 1), DepthImage::new_invalid(1, 1));
+            r.render(&world, &people, pose, &mut ChaCha8Rng::seed_from_u64(1), &mut full);
+            r.render_sparse(
+                &world,
+                &people,
+                pose,
+                &mut ChaCha8Rng::seed_from_u64(1),
+                &all,
+                &mut per_pixel,
+            );
+            for (i, (a, b)) in full.data_m().iter().zip(per_pixel.data_m()).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "{pose:?} pixel {i}: {a} vs {b}");
+                compared += usize::from(*a > 0.0);
+            }
+        }
+        assert!(compared > 50_000, "{compared} valid pixels");
+    }
+
+    /// The stereo shadow's four-chain scan marks exactly what the plain right-to-left running
+    /// minimum marks.
+    #[test]
+    fn shadow_mask_equals_the_plain_scan() {
+        use proptest::prelude::*;
+        let depth = prop_oneof![Just(0.0f32), 0.2f32..10.0, 0.2f32..0.6];
+        let rows = proptest::collection::vec(depth, 1..300);
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(256));
+        runner
+            .run(&(rows, 0.0f32..60.0), |(zrow, fb)| {
+                let irow: Vec<f32> = zrow.iter().map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 }).collect();
+                let (mut xr, mut suffix, mut mask) = (Vec::new(), Vec::new(), vec![0u32; zrow.len()]);
+                shadow_mask(&zrow, &irow, fb, &mut xr, &mut suffix, &mut mask);
+                let mut min_xr = f32::INFINITY;
+                for u in (0..zrow.len()).rev() {
+                    let x = if zrow[u] > 0.0 {
+                        u as f32 - fb * irow[u]
+                    } else {
+                        f32::INFINITY
+                    };
+                    prop_assert_eq!(mask[u], u32::from(min_xr < x - 0.25), "pixel {}", u);
+                    min_xr = min_xr.min(x);
+                }
+                Ok(())
+            })
+            .unwrap();
+    }
+
+    /// The vectorisable quantisation equals the saturating cast, ties (exact half steps)
+    /// included, for the D435's 1 mm step and others, over and beyond the range.
+    #[test]
+    fn fast_quantisation_equals_the_cast() {
+        for q in [0.001f32, 0.0005, 0.01, 0.1] {
+            let inv_q = 1.0 / q;
+            let exact = |zm: f32| ((zm * inv_q + 0.5) as u32) as f32 * q;
+            let mut zs: Vec<f32> = (0..40_000).map(|k| (k as f32 - 0.5) * q).collect();
+            zs.extend((0..40_000).map(|k| k as f32 * 0.000_37 - 0.5));
+            zs.extend([f32::NAN, -1e9, 1e9, f32::INFINITY, -0.0, 0.0, 4.999_999_5 * q]);
+            for zm in zs {
+                let (a, b) = (quantize_fast(zm, inv_q, q), exact(zm));
+                // beyond 2^22 steps the fast form clamps (such depths are always rejected)
+                if zm.is_nan() || zm * inv_q < (1u32 << 22) as f32 {
+                    assert_eq!(a.to_bits(), b.to_bits(), "q {q} zm {zm}: {a} vs {b}");
+                } else {
+                    assert!(a >= (1u32 << 21) as f32 * q && b >= (1u32 << 21) as f32 * q);
+                }
             }
         }
     }
