@@ -34,7 +34,8 @@
 //! Global localization ([`Localizer::start_global`]) spreads `max_particles` over the map's
 //! free space. Because a narrow depth-camera scan in a large building rarely singles out a pose
 //! from a uniform cloud, while not tracking the localizer also runs a branch-and-bound match of
-//! the scan within `global_search_window_m` of the heaviest cluster (all yaws) every
+//! the scan within `global_search_window_m` of the heaviest cluster (all yaws; after an
+//! operator's [`Localizer::set_pose`], only within three of its standard deviations) every
 //! `global_search_interval_s` ([`match_branch_and_bound`])
 //! and draws `global_proposal_share` of the particles around its answer (sensor resetting,
 //! Lenser & Veloso 2000); the filter's later updates keep or discard that hypothesis.
@@ -150,6 +151,10 @@ pub struct Localizer {
     /// The filter has been tracking since the last (re)start: only then can it be lost.
     has_tracked: bool,
     last_global_search_s: f64,
+    /// Where the proposal search looks, as (half-width m, yaw half-width rad): around an
+    /// operator's pose, within its uncertainty; `None` after a global start, the whole
+    /// `global_search_window_m` and every yaw.
+    proposal_scope: Option<(f64, f64)>,
     /// A stamp has been seen since the last global start (for the proposal timer).
     force_update: bool,
     points: Vec<Point2<f64>>,
@@ -201,6 +206,7 @@ impl Localizer {
             tracked: None,
             bad_fits: 0,
             has_tracked: false,
+            proposal_scope: None,
             last_global_search_s: f64::NEG_INFINITY,
             force_update: true,
             points: Vec::new(),
@@ -282,6 +288,13 @@ impl Localizer {
         }
         self.weights = vec![1.0 / n as f64; n];
         self.reset_filter_state();
+        // Proposals stay within three standard deviations of the operator's guess (at least
+        // 0.5 m and 0.2 rad): searching 25 m around it and all yaws, as after a kidnapping,
+        // found look-alike places in the Fetch office 10 m off that the filter then tracked.
+        self.proposal_scope = Some((
+            (3.0 * sigma_xy_m).clamp(0.5, self.params.global_search_window_m),
+            (3.0 * sigma_yaw_rad).clamp(0.2, std::f64::consts::PI),
+        ));
         self.compute_estimate();
         // Believe the operator until the first update says otherwise.
         self.estimate.pose = map_from_base;
@@ -298,6 +311,7 @@ impl Localizer {
         }
         self.weights = vec![1.0 / n as f64; n];
         self.reset_filter_state();
+        self.proposal_scope = None;
         self.compute_estimate();
         self.estimate.state = LocalizationState::Lost;
     }
@@ -780,14 +794,24 @@ impl Localizer {
         // Around the heaviest cluster, not over the whole map: on a building-sized map the
         // saturated field gives the branch-and-bound weak bounds and one search took seconds.
         let c = self.estimate.filter_mean;
-        let center = Pose2::new(c.x_m, c.y_m, 0.0);
-        let window = self.params.global_search_window_m;
+        // All yaws after a global start: after a kidnapping the heading is as wrong as the
+        // position. Around an operator's pose, its uncertainty.
+        let (window, yaw_window) = self
+            .proposal_scope
+            .unwrap_or((self.params.global_search_window_m, std::f64::consts::PI));
+        let center = Pose2::new(
+            c.x_m,
+            c.y_m,
+            if yaw_window < std::f64::consts::PI {
+                c.yaw_rad
+            } else {
+                0.0
+            },
+        );
         let pts = scan.thinned_hits(self.params.hit_spacing_m.max(0.1));
         if pts.len() < MIN_POINTS {
             return false;
         }
-        // All yaws: after a kidnapping the heading is as wrong as the position.
-        let yaw_window = std::f64::consts::PI;
         let Some(found) = match_branch_and_bound(
             &pyramid,
             &pts,
@@ -852,7 +876,7 @@ fn gcd(mut a: usize, mut b: usize) -> usize {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::nav::grid::{CellState, MapLimits, OccupancyGrid};
+    use crate::nav::grid::{Cell, CellState, MapLimits, OccupancyGrid};
     use crate::nav::localize::register::tests::room;
 
     /// The test room (8 x 7 m L-shape with a pillar and a wall stub) in its own frame.
@@ -1012,6 +1036,44 @@ pub(crate) mod tests {
             assert!(last.sigma_xy_m() < 0.15);
         }
         assert_eq!(converged, 3, "converged within 3 s in {converged} of 3 runs");
+    }
+
+    #[test]
+    fn proposals_stay_within_the_operators_uncertainty() {
+        // Two copies of the room 10 m apart; the map's copy A, where the robot is, has a box
+        // the scan does not see (furniture moved since mapping), so copy B fits the scan
+        // better than the right place does.
+        let lim = MapLimits::new(380, 160, 0.05, 0.0, 0.0);
+        let mut seen = room(&Pose2::new(0.5, 0.5, 0.0), lim);
+        let b = room(&Pose2::new(10.5, 0.5, 0.0), lim);
+        for (i, s) in b.cells().iter().enumerate() {
+            if *s == CellState::Occupied {
+                seen.set(lim.cell_at_index(i), CellState::Occupied);
+            }
+        }
+        let mut map = seen.clone();
+        for cx in 60..70 {
+            for cy in 20..30 {
+                map.set(Cell::new(cx, cy), CellState::Occupied);
+            }
+        }
+        let truth = Pose2::new(1.5, 1.2, 0.0);
+        let scan = cast(&seen, &truth, 90, 85f64.to_radians(), 4.0);
+        let near = |l: &Localizer, at: &Pose2| l.particles().0.iter().filter(|p| p.distance_to(at) < 0.5).count();
+        let copy_b = Pose2::new(11.5, 1.2, 0.0);
+        // From an operator's guess 0.3 m off with 0.3 m / 0.2 rad: the proposal is near A.
+        let mut l = localizer(&map, params(), 3);
+        l.set_pose(Pose2::new(1.8, 1.2, 0.1), 0.3, 0.2).unwrap();
+        assert_eq!(near(&l, &copy_b), 0);
+        assert!(l.global_proposal(&scan), "a proposal near the guess");
+        assert_eq!(near(&l, &copy_b), 0, "proposed the look-alike 10 m away");
+        // After a global start (kidnapped, or no pose known) the whole window is searched, and
+        // the better fit wins.
+        let mut l = localizer(&map, params(), 3);
+        l.start_global();
+        let before = near(&l, &copy_b);
+        assert!(l.global_proposal(&scan));
+        assert!(near(&l, &copy_b) > before + 100, "{} -> {}", before, near(&l, &copy_b));
     }
 
     #[test]
