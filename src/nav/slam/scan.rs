@@ -465,12 +465,8 @@ mod tests {
     #[test]
     fn wall_ahead_becomes_hits_at_its_distance_and_floor_is_dropped() {
         let intr = Intrinsics::from_fov(212, 120, 85.2f64.to_radians(), 58f64.to_radians());
-        let mount = CameraMount {
-            height_m: 0.126,
-            forward_m: 0.076,
-            lateral_m: 0.0,
-            pitch_down_rad: 0.0,
-        };
+        // DPoom's D435i mount: 0.126 m up, 0.076 m ahead of the axle, level.
+        let mount = crate::config::CameraConfig::default().mount();
         let img = render_wall(&intr, &mount, 2.0);
         let mut vs = VirtualScanner::new(VirtualScanParams {
             pixel_stride: 1,
@@ -500,12 +496,8 @@ mod tests {
         // 848x480 as on DPoom, a wall 3 m ahead; D435
         // noise: sigma 0.0035 m at 1 m, growing with z².
         let intr = Intrinsics::from_fov(848, 480, 85.2f64.to_radians(), 58f64.to_radians());
-        let mount = CameraMount {
-            height_m: 0.126,
-            forward_m: 0.076,
-            lateral_m: 0.0,
-            pitch_down_rad: 0.0,
-        };
+        // DPoom's D435i mount: 0.126 m up, 0.076 m ahead of the axle, level.
+        let mount = crate::config::CameraConfig::default().mount();
         let mut img = render_wall(&intr, &mount, 3.0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let unit = Normal::new(0.0f32, 1.0).unwrap();
