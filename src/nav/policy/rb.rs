@@ -192,9 +192,10 @@ fn blocked(lane: &LaneResult, p: &RbParams) -> bool {
     lane.dead_end.reason != LaneStop::Free && lane.dead_end.range_m < p.blocked_range_m
 }
 
-/// The side the goal is on (`Left` for a goal straight ahead or behind-left).
-fn goal_side(goal_bearing_rad: f64) -> Side {
-    if goal_bearing_rad >= 0.0 {
+/// The side an angle or turn rate points to, left positive (`Left` for 0: a goal straight
+/// ahead or behind-left).
+fn side_of(angular_radps: f64) -> Side {
+    if angular_radps >= 0.0 {
         Side::Left
     } else {
         Side::Right
@@ -255,7 +256,7 @@ pub fn classify(lanes: &[LaneResult], p: &RbParams, goal_bearing_rad: f64, robot
             }
             (false, false) => {
                 if centre_blocked {
-                    return RbAction::Rotate(goal_side(goal_bearing_rad));
+                    return RbAction::Rotate(side_of(goal_bearing_rad));
                 }
             }
         }
@@ -422,6 +423,11 @@ impl LocalPolicy for MorpRb {
         } else {
             classify(lanes, p, bearing, self.robot.footprint_width_m)
         };
+        // Every in-place rotation keeps the direction of the one before it, whatever asked
+        // for it, until the robot drives on: a rotation that brings another obstacle into
+        // view must not flip back towards the first.
+        let committed = |preferred: Side| self.last_rotation.unwrap_or(preferred);
+        let spin = |side: Side| VelocityCommand::new(0.0, side.sign() * p.turn_radps);
         let wanted = match action {
             RbAction::GoalReached | RbAction::NoLanes => VelocityCommand::STOP,
             RbAction::SeekGoal => self.seek(lanes, g.x.hypot(g.y), bearing),
@@ -430,41 +436,18 @@ impl LocalPolicy for MorpRb {
                 let v = self.speed_for(lanes).min(p.cruise_mps * p.curve_speed_fraction);
                 VelocityCommand::new(v, side.sign() * p.turn_radps)
             }
-            RbAction::Rotate(side) => {
-                let side = self.last_rotation.unwrap_or(side);
-                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
-            }
-            RbAction::BoxedIn => {
-                let side = self.last_rotation.unwrap_or(goal_side(bearing));
-                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
-            }
-            RbAction::NarrowGap(away) => {
-                let side = self.last_rotation.unwrap_or(away);
-                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
-            }
-            RbAction::Remembered(side) => VelocityCommand::new(0.0, side.sign() * p.turn_radps),
+            RbAction::Rotate(side) | RbAction::NarrowGap(side) | RbAction::Remembered(side) => spin(committed(side)),
+            RbAction::BoxedIn => spin(committed(side_of(bearing))),
         };
         let view = LaneView::of(input.lanes, p.memory_blind_m);
-        let wanted = match self.clear_of_memory(wanted, &view) {
-            Some(c) => c,
-            None => {
-                let side = self.last_rotation.unwrap_or(if wanted.angular_radps >= 0.0 {
-                    Side::Left
-                } else {
-                    Side::Right
-                });
-                action = RbAction::Remembered(side);
-                VelocityCommand::new(0.0, side.sign() * p.turn_radps)
-            }
-        };
+        let wanted = self.clear_of_memory(wanted, &view).unwrap_or_else(|| {
+            let side = committed(side_of(wanted.angular_radps));
+            action = RbAction::Remembered(side);
+            spin(side)
+        });
         self.seen = seen;
-        self.last_rotation = match action {
-            RbAction::Rotate(s) => Some(self.last_rotation.unwrap_or(s)),
-            RbAction::BoxedIn => Some(self.last_rotation.unwrap_or(goal_side(bearing))),
-            RbAction::NarrowGap(away) => Some(self.last_rotation.unwrap_or(away)),
-            RbAction::Remembered(s) => Some(s),
-            _ => None,
-        };
+        self.last_rotation =
+            (wanted.linear_mps == 0.0 && wanted.angular_radps != 0.0).then(|| side_of(wanted.angular_radps));
         self.last_action = Some(action);
         limit_command(wanted, input.last_command, input.dt_s, &self.robot)
     }
