@@ -199,7 +199,7 @@ impl LaneView {
         let half_span_m = lanes
             .iter()
             .map(|l| l.offset_m.abs())
-            .fold(None, |a: Option<f64>, o| Some(a.map_or(o, |a| a.max(o))))
+            .reduce(f64::max)
             .map_or(0.0, |o| o + lane_half_width(lanes));
         Self { half_span_m, near_m }
     }
