@@ -1,6 +1,6 @@
 //! The non-learned baseline robot policies of the paper's comparison (issue 11).
 //!
-//! [`OrcaRobot`] is the paper's ORCA baseline: every depth frame goes through the obstacle
+//! [`DetectionRobot`] is the paper's ORCA baseline: every depth frame goes through the obstacle
 //! pipeline ([`crate::nav::obstacles`]: voxel grid, clusters, Kalman tracks), the obstacles in
 //! view become ORCA neighbours of the robot agent ([`crate::nav::orca::compute_orca_velocity`]),
 //! whose preferred velocity points at the goal, and the holonomic ORCA velocity is turned into a
@@ -21,6 +21,7 @@ use crate::hw::{DepthFrame, VelocityCommand};
 use crate::nav::geom::{wrap_angle, Pose2, Vector2};
 use crate::nav::obstacles::{Obstacle, ObstacleParams, ObstaclePipeline};
 use crate::nav::orca::{compute_orca_velocity, AgentParams, AgentState, OrcaAgent};
+use crate::nav::policy::value::{action_velocity, HumanState, SelfState, ValuePolicy};
 
 /// The ORCA robot's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,8 +128,18 @@ pub fn holonomic_to_unicycle(
     VelocityCommand::new(v, w)
 }
 
-/// The ORCA baseline on depth frames.
-pub struct OrcaRobot {
+/// How a [`DetectionRobot`] turns obstacles into a velocity.
+#[derive(Debug, Clone)]
+enum Decider {
+    /// ORCA among the obstacles.
+    Orca,
+    /// A CADRL or SARL value network, the obstacles as its humans; the scratch batch.
+    Value(Box<ValuePolicy>, Vec<f32>),
+}
+
+/// The baselines on depth frames: obstacle detection, then ORCA or a value network.
+pub struct DetectionRobot {
+    decider: Decider,
     params: OrcaRobotParams,
     obstacle_params: ObstacleParams,
     robot: RobotConfig,
@@ -140,8 +151,9 @@ pub struct OrcaRobot {
     last_obstacles: Vec<Obstacle>,
 }
 
-impl OrcaRobot {
-    pub fn new(
+impl DetectionRobot {
+    /// The ORCA baseline.
+    pub fn orca(
         robot: &RobotConfig,
         params: &OrcaRobotParams,
         obstacle_params: &ObstacleParams,
@@ -154,6 +166,7 @@ impl OrcaRobot {
             robot.max_linear_mps
         };
         Ok(Self {
+            decider: Decider::Orca,
             agent: AgentParams::new(
                 params.neighbor_dist_m,
                 params.max_neighbors,
@@ -169,6 +182,19 @@ impl OrcaRobot {
             fault: None,
             last_obstacles: Vec::new(),
         })
+    }
+
+    /// The CADRL/SARL baseline: `policy` on the detected obstacles, with the ORCA settings'
+    /// safety margin on the robot's radius, top speed and heading controller.
+    pub fn value(
+        robot: &RobotConfig,
+        params: &OrcaRobotParams,
+        obstacle_params: &ObstacleParams,
+        policy: ValuePolicy,
+    ) -> Result<Self, ConfigError> {
+        let mut r = Self::orca(robot, params, obstacle_params)?;
+        r.decider = Decider::Value(Box::new(policy), Vec::new());
+        Ok(r)
     }
 
     /// The ORCA agent the robot is.
@@ -200,18 +226,57 @@ impl OrcaRobot {
     }
 
     /// The differential-drive command for given obstacles.
-    pub fn command(&self, state: &RobotState, obstacles: &[Obstacle]) -> VelocityCommand {
+    pub fn command(&mut self, state: &RobotState, obstacles: &[Obstacle]) -> VelocityCommand {
         let Some(goal) = state.goal else {
             return VelocityCommand::STOP;
         };
         let (s, c) = state.pose.yaw_rad.sin_cos();
         let v_world = Vector2::new(c, s) * state.velocity.linear_mps;
-        let v = self.holonomic_velocity(state.pose, v_world, goal, obstacles);
+        let (radius_m, speed_mps) = (self.agent.radius_m, self.agent.max_speed_mps);
+        let v = match &mut self.decider {
+            Decider::Orca => Ok(self.holonomic_velocity(state.pose, v_world, goal, obstacles)),
+            Decider::Value(policy, scratch) => {
+                let me = SelfState {
+                    px: state.pose.x_m,
+                    py: state.pose.y_m,
+                    vx: v_world.x,
+                    vy: v_world.y,
+                    radius_m,
+                    gx: goal.x_m,
+                    gy: goal.y_m,
+                    v_pref_mps: speed_mps,
+                    theta_rad: state.pose.yaw_rad,
+                };
+                let humans: Vec<HumanState> = obstacles.iter().map(obstacle_as_human).collect();
+                let scale = speed_mps / policy.net.meta().v_pref_mps;
+                policy
+                    .choose_scaled(&me, &humans, scale, scratch)
+                    .map(|choice| action_velocity(choice.action, state.pose.yaw_rad))
+            }
+        };
+        let v = match v {
+            Ok(v) => v,
+            Err(e) => {
+                self.fault = Some(format!("value network: {e}"));
+                return VelocityCommand::STOP;
+            }
+        };
         holonomic_to_unicycle(v, state.pose.yaw_rad, self.params.heading_gain_per_s, &self.robot)
     }
 }
 
-impl Controller for OrcaRobot {
+/// A detected obstacle as the value networks' human state.
+pub fn obstacle_as_human(o: &Obstacle) -> HumanState {
+    HumanState {
+        px: o.position.x,
+        py: o.position.y,
+        vx: o.velocity.x,
+        vy: o.velocity.y,
+        radius_m: o.radius_m,
+    }
+}
+
+impl Controller for DetectionRobot {
     fn decide(&mut self, frame: &DepthFrame, state: &RobotState) -> VelocityCommand {
         if self.pipeline.is_none() && self.fault.is_none() {
             match ObstaclePipeline::new(&frame.intrinsics, &frame.mount, &self.obstacle_params) {
@@ -245,8 +310,8 @@ mod tests {
     use super::*;
     use crate::nav::geom::Point2;
 
-    fn robot() -> OrcaRobot {
-        OrcaRobot::new(
+    fn robot() -> DetectionRobot {
+        DetectionRobot::orca(
             &RobotConfig::default(),
             &OrcaRobotParams::default(),
             &ObstacleParams::default(),
@@ -286,7 +351,7 @@ mod tests {
 
     #[test]
     fn free_way_drives_at_the_goal_and_a_person_ahead_makes_it_swerve_or_slow() {
-        let r = robot();
+        let mut r = robot();
         let goal = Pose2::new(5.0, 0.0, 0.0);
         let st = state(Pose2::IDENTITY, goal);
         let free = r.command(&st, &[]);

@@ -47,6 +47,9 @@ pub enum Cmd {
     Policy(crate::app::cmd_policy::PolicyArgs),
     /// Train MORP-IL: behaviour cloning on demonstrations, expert demonstrations, DAgger.
     Train(crate::app::train::TrainArgs),
+    /// Train a CADRL or SARL value network in CrowdNav's environment (imitation of ORCA, then
+    /// reinforcement learning).
+    TrainRl(crate::app::train::rl::TrainRlArgs),
     /// Check a configuration file and print the resolved configuration.
     Config(ConfigArgs),
 }
@@ -103,6 +106,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Cmd::Preflight(args) => crate::app::cmd_preflight::run(&args, &cfg),
         Cmd::Policy(args) => crate::app::cmd_policy::run(&args, &cfg),
         Cmd::Train(args) => crate::app::train::run(&args, &cfg),
+        Cmd::TrainRl(args) => crate::app::train::rl::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Nav(args)) => crate::app::bench_nav::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Planning(args)) => crate::app::bench_planning::run(&args, &cfg),
         Cmd::Bench(BenchCmd::Runtime(args)) => crate::app::cmd_bench_runtime::run(&args, &cfg),

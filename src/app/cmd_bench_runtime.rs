@@ -21,7 +21,7 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use crate::app::baselines::OrcaRobot;
+use crate::app::baselines::DetectionRobot;
 use crate::app::episode::{EpisodeParams, RobotState};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
@@ -137,7 +137,7 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
     let mount = cfg.camera.mount();
     let scanner = MorpScanner::new(&intr, &mount, &cfg.morp).context("MORP scanner")?;
     let mut rb = MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).context("MORP-RB")?;
-    let orca = OrcaRobot::new(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
+    let mut orca = DetectionRobot::orca(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
     // MORP-IL from `il.model`; without a usable model its row says why.
     let mut il = crate::app::train::load_il_policy(cfg).map_err(|e| format!("{e:#}"));
     let mut il_dec = Vec::new();

@@ -18,3 +18,4 @@ mod run_cli;
 mod sim_follow;
 mod slam_cli;
 mod ui_layout;
+mod value_rl_cli;

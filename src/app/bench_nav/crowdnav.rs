@@ -38,7 +38,7 @@ use anyhow::{bail, Context};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::app::baselines::{holonomic_to_unicycle, orca_robot_velocity, preferred_velocity};
+use crate::app::baselines::{holonomic_to_unicycle, obstacle_as_human, orca_robot_velocity, preferred_velocity};
 use crate::app::episode::{EpisodeResult, Outcome, TrajectoryPoint};
 use crate::config::{Config, RobotConfig};
 use crate::hw::sim::crowd::PersonSpec;
@@ -49,6 +49,7 @@ use crate::nav::depth::DepthImage;
 use crate::nav::geom::{Point2, Pose2, Vector2};
 use crate::nav::obstacles::{Obstacle, ObstaclePipeline};
 use crate::nav::orca::{compute_orca_velocity, AgentParams, AgentState, OrcaAgent};
+use crate::nav::policy::value::{action_velocity, HumanState, RewardParams, SelfState, ValuePolicy};
 
 use super::mt19937::Mt19937;
 use super::suites::Episode;
@@ -259,6 +260,226 @@ struct Human {
     goal: Vector2<f64>,
 }
 
+/// What one [`CrowdEnv::step`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// CrowdNav's reward: +1 success, -0.25 collision, the discomfort penalty
+    /// `(dmin - 0.2) * 0.5 * dt` when closer than 0.2 m, 0 otherwise (and on timeout).
+    pub reward: f64,
+    /// Set when the episode ended with this step.
+    pub outcome: Option<Outcome>,
+}
+
+/// CrowdNav's environment as a stepper: the robot acts, then the humans (each its own ORCA
+/// among the other humans, blind to the robot); CrowdNav's collision, success and timeout
+/// rules. [`run_case`] and `dpoom train-rl` both drive it.
+#[derive(Debug, Clone)]
+pub struct CrowdEnv<'a> {
+    p: &'a CrowdNavParams,
+    pose: Pose2,
+    robot_vel: Vector2<f64>,
+    goal: Pose2,
+    people: Vec<Human>,
+    step: u64,
+    path_m: f64,
+    dmin_m: f64,
+    trajectory: Vec<TrajectoryPoint>,
+    record: bool,
+}
+
+impl<'a> CrowdEnv<'a> {
+    /// A case from its humans; `record` keeps the trajectory (the benchmark's pictures).
+    pub fn new(p: &'a CrowdNavParams, humans: &[HumanSpec], record: bool) -> Self {
+        let (start, goal) = robot_start_goal(p);
+        Self {
+            p,
+            pose: start,
+            robot_vel: Vector2::zeros(),
+            goal,
+            people: humans
+                .iter()
+                .map(|h| Human {
+                    pos: h.start.coords,
+                    vel: Vector2::zeros(),
+                    goal: h.goal.coords,
+                })
+                .collect(),
+            step: 0,
+            path_m: 0.0,
+            dmin_m: f64::INFINITY,
+            trajectory: Vec::new(),
+            record,
+        }
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.step as f64 * self.p.time_step_s
+    }
+
+    pub fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    pub fn robot_velocity(&self) -> Vector2<f64> {
+        self.robot_vel
+    }
+
+    pub fn goal(&self) -> Pose2 {
+        self.goal
+    }
+
+    /// The robot's full state as CrowdNav's policies see it.
+    pub fn self_state(&self) -> SelfState {
+        SelfState {
+            px: self.pose.x_m,
+            py: self.pose.y_m,
+            vx: self.robot_vel.x,
+            vy: self.robot_vel.y,
+            radius_m: self.p.robot_radius_m,
+            gx: self.goal.x_m,
+            gy: self.goal.y_m,
+            v_pref_mps: self.p.robot_v_pref_mps,
+            theta_rad: self.pose.yaw_rad,
+        }
+    }
+
+    /// Every human's true state (CrowdNav's `coordinates` sensor, 360 degrees).
+    pub fn human_states(&self) -> Vec<HumanState> {
+        self.people
+            .iter()
+            .map(|h| HumanState {
+                px: h.pos.x,
+                py: h.pos.y,
+                vx: h.vel.x,
+                vy: h.vel.y,
+                radius_m: self.p.human_radius_m,
+            })
+            .collect()
+    }
+
+    /// Discs for the depth renderer, humans as 1.7 m cylinders.
+    fn cylinders(&self, out: &mut Vec<Cylinder>) {
+        out.clear();
+        out.extend(self.people.iter().map(|h| Cylinder {
+            x_m: h.pos.x,
+            y_m: h.pos.y,
+            radius_m: self.p.human_radius_m,
+            height_m: 1.7,
+        }));
+    }
+
+    /// The robot takes `new_vel` (world frame) and turns by `rotation_rad`; then the humans act.
+    pub fn step(&mut self, new_vel: Vector2<f64>, rotation_rad: f64) -> Step {
+        let p = self.p;
+        let dt = p.time_step_s;
+        let (nd, nn, th, tho) = p.orca;
+        let human_agent = AgentParams::new(
+            nd,
+            nn,
+            th,
+            tho,
+            p.human_radius_m + p.orca_radius_pad_m,
+            p.human_v_pref_mps,
+        );
+        // The humans act: each its own ORCA among the other humans (the robot is invisible).
+        let actions: Vec<Vector2<f64>> = self
+            .people
+            .iter()
+            .enumerate()
+            .map(|(i, h)| {
+                let me = OrcaAgent {
+                    position: h.pos,
+                    velocity: h.vel,
+                    pref_velocity: preferred_velocity(h.pos, h.goal, p.human_v_pref_mps),
+                    params: human_agent,
+                };
+                let others: Vec<AgentState> = self
+                    .people
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(_, o)| AgentState {
+                        position: o.pos,
+                        velocity: o.vel,
+                        radius_m: p.human_radius_m + p.orca_radius_pad_m,
+                    })
+                    .collect();
+                compute_orca_velocity(&me, &others, &[], dt)
+            })
+            .collect();
+
+        // Collision along the step's relative motion, as CrowdNav.
+        let p_robot = Vector2::new(self.pose.x_m, self.pose.y_m);
+        let mut collision = false;
+        let mut dmin = f64::INFINITY;
+        for h in &self.people {
+            let rel = h.pos - p_robot;
+            let end = rel + (h.vel - new_vel) * dt;
+            let d = point_to_segment_dist(rel, end, Vector2::zeros()) - p.human_radius_m - p.robot_radius_m;
+            if d < 0.0 {
+                collision = true;
+                break;
+            }
+            dmin = dmin.min(d);
+        }
+        self.dmin_m = self.dmin_m.min(dmin);
+        let end_pos = p_robot + new_vel * dt;
+        let reached = (end_pos - Vector2::new(self.goal.x_m, self.goal.y_m)).norm() < p.robot_radius_m;
+
+        if self.record {
+            self.trajectory.push(TrajectoryPoint {
+                t_s: self.time_s(),
+                x_m: self.pose.x_m,
+                y_m: self.pose.y_m,
+                yaw_rad: self.pose.yaw_rad,
+                v_mps: new_vel.norm(),
+                w_radps: rotation_rad / dt,
+                people_xy_m: self.people.iter().map(|h| [h.pos.x, h.pos.y]).collect(),
+            });
+        }
+
+        let rewards = RewardParams::default();
+        let (outcome, reward) = if self.time_s() >= p.time_limit_s - 1.0 {
+            (Some(Outcome::Timeout), 0.0)
+        } else if collision {
+            (Some(Outcome::Collision), rewards.collision)
+        } else if reached {
+            (Some(Outcome::Success), rewards.success)
+        } else if dmin < p.discomfort_dist_m {
+            (
+                None,
+                (dmin - p.discomfort_dist_m) * rewards.discomfort_penalty_factor * dt,
+            )
+        } else {
+            (None, 0.0)
+        };
+
+        // Update every agent (CrowdNav updates even on the final step).
+        self.path_m += (end_pos - p_robot).norm();
+        self.pose = Pose2::new(
+            end_pos.x,
+            end_pos.y,
+            crate::nav::geom::wrap_angle(self.pose.yaw_rad + rotation_rad),
+        );
+        self.robot_vel = new_vel;
+        for (h, a) in self.people.iter_mut().zip(actions) {
+            h.pos += a * dt;
+            h.vel = a;
+        }
+        self.step += 1;
+        Step { reward, outcome }
+    }
+}
+
+/// The robot policies the CrowdNav environment runs.
+#[derive(Debug, Clone, Copy)]
+pub enum CrowdPolicy<'a> {
+    /// CrowdNav's ORCA robot (perfect perception) or ORCA on the tracked obstacles (depth).
+    Orca,
+    /// A CADRL or SARL value network.
+    Value(&'a ValuePolicy),
+}
+
 /// How one CrowdNav case is run.
 #[derive(Debug, Clone)]
 pub struct CaseSetup<'a> {
@@ -268,34 +489,29 @@ pub struct CaseSetup<'a> {
     /// The DPoom config: its camera for depth perception and its depth noise.
     pub cfg: &'a Config,
     pub noise_seed: u64,
+    pub policy: CrowdPolicy<'a>,
 }
 
-/// Runs one CrowdNav case with the ORCA robot.
+/// Runs one CrowdNav case.
 pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<EpisodeResult> {
     let p = setup.params;
     let wall = Instant::now();
     let dt = p.time_step_s;
     let (nd, nn, th, tho) = p.orca;
-    let human_agent =
-        |radius: f64, v_pref: f64| AgentParams::new(nd, nn, th, tho, radius + p.orca_radius_pad_m, v_pref);
-    let robot_agent = human_agent(p.robot_radius_m, p.robot_v_pref_mps);
+    let robot_agent = AgentParams::new(
+        nd,
+        nn,
+        th,
+        tho,
+        p.robot_radius_m + p.orca_radius_pad_m,
+        p.robot_v_pref_mps,
+    );
     let unicycle_limits = RobotConfig {
         max_linear_mps: p.robot_v_pref_mps,
         max_angular_radps: p.unicycle_max_angular_radps,
         ..setup.cfg.robot.clone()
     };
-    let (start, goal) = robot_start_goal(p);
-    let goal_v = Vector2::new(goal.x_m, goal.y_m);
-    let mut pose = start;
-    let mut robot_vel = Vector2::zeros();
-    let mut people: Vec<Human> = humans
-        .iter()
-        .map(|h| Human {
-            pos: h.start.coords,
-            vel: Vector2::zeros(),
-            goal: h.goal.coords,
-        })
-        .collect();
+    let mut env = CrowdEnv::new(p, humans, true);
 
     // Depth perception: the DPoom camera on the CrowdNav robot.
     let mut depth = match setup.perception {
@@ -316,46 +532,60 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
     };
     let world = World::empty("crowdnav");
     let mut cylinders: Vec<Cylinder> = Vec::new();
-
-    let mut t = 0.0;
-    let mut step = 0u64;
+    let mut scratch = Vec::new();
     let mut compute = Vec::new();
-    let mut trajectory = Vec::new();
-    let mut path = 0.0;
-    let mut dmin = f64::INFINITY;
     let outcome = loop {
         // The robot acts on the current observation.
         let t0 = Instant::now();
+        let pose = env.pose();
+        let mut render_s = std::time::Duration::ZERO;
         let obstacles: Vec<Obstacle> = match depth.as_mut() {
-            None => people
+            None => env
+                .human_states()
                 .iter()
                 .map(|h| Obstacle {
-                    position: Point2::from(h.pos),
-                    velocity: h.vel,
-                    radius_m: p.human_radius_m + p.orca_radius_pad_m,
+                    position: Point2::new(h.px, h.py),
+                    velocity: Vector2::new(h.vx, h.vy),
+                    radius_m: h.radius_m,
                     track_id: None,
                 })
                 .collect(),
             Some((renderer, pipeline, image, rng)) => {
-                cylinders.clear();
-                cylinders.extend(people.iter().map(|h| Cylinder {
-                    x_m: h.pos.x,
-                    y_m: h.pos.y,
-                    radius_m: p.human_radius_m,
-                    height_m: 1.7,
-                }));
+                env.cylinders(&mut cylinders);
                 // Rendering stands for the camera, not the robot's compute: not timed.
                 let tr = Instant::now();
                 renderer.render(&world, &cylinders, pose, rng, image);
-                let render_s = tr.elapsed();
-                let obs = pipeline.process(image, t, pose)?.to_vec();
-                compute.push((t0.elapsed() - render_s).as_secs_f64());
-                obs
+                render_s = tr.elapsed();
+                pipeline.process(image, env.time_s(), pose)?.to_vec()
             }
         };
-        let p_robot = Vector2::new(pose.x_m, pose.y_m);
-        let pref = preferred_velocity(p_robot, goal_v, p.robot_v_pref_mps);
-        let v_holo = orca_robot_velocity(&robot_agent, p_robot, robot_vel, pref, &obstacles, dt);
+        let v_holo = match setup.policy {
+            CrowdPolicy::Orca => {
+                let padded: Vec<Obstacle> = if depth.is_none() {
+                    obstacles
+                        .iter()
+                        .map(|o| Obstacle {
+                            radius_m: o.radius_m + p.orca_radius_pad_m,
+                            ..*o
+                        })
+                        .collect()
+                } else {
+                    obstacles
+                };
+                let p_robot = Vector2::new(pose.x_m, pose.y_m);
+                let pref = preferred_velocity(
+                    p_robot,
+                    Vector2::new(env.goal().x_m, env.goal().y_m),
+                    p.robot_v_pref_mps,
+                );
+                orca_robot_velocity(&robot_agent, p_robot, env.robot_velocity(), pref, &padded, dt)
+            }
+            CrowdPolicy::Value(policy) => {
+                let seen: Vec<HumanState> = obstacles.iter().map(obstacle_as_human).collect();
+                let choice = policy.choose(&env.self_state(), &seen, &mut scratch)?;
+                action_velocity(choice.action, pose.yaw_rad)
+            }
+        };
         // (new velocity in the world, rotation this step)
         let (new_vel, rotation) = if setup.holonomic {
             let s = v_holo.norm();
@@ -371,104 +601,32 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
             let (s, c) = (pose.yaw_rad + r).sin_cos();
             (Vector2::new(c, s) * cmd.linear_mps, r)
         };
-        if depth.is_none() {
-            compute.push(t0.elapsed().as_secs_f64());
-        }
-
-        // The humans act: each its own ORCA among the other humans (the robot is invisible).
-        let actions: Vec<Vector2<f64>> = people
-            .iter()
-            .enumerate()
-            .map(|(i, h)| {
-                let me = OrcaAgent {
-                    position: h.pos,
-                    velocity: h.vel,
-                    pref_velocity: preferred_velocity(h.pos, h.goal, p.human_v_pref_mps),
-                    params: human_agent(p.human_radius_m, p.human_v_pref_mps),
-                };
-                let others: Vec<AgentState> = people
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != i)
-                    .map(|(_, o)| AgentState {
-                        position: o.pos,
-                        velocity: o.vel,
-                        radius_m: p.human_radius_m + p.orca_radius_pad_m,
-                    })
-                    .collect();
-                compute_orca_velocity(&me, &others, &[], dt)
-            })
-            .collect();
-
-        // Collision along the step's relative motion, as CrowdNav.
-        let mut collision = false;
-        for h in &people {
-            let rel = h.pos - p_robot;
-            let end = rel + (h.vel - new_vel) * dt;
-            let d = point_to_segment_dist(rel, end, Vector2::zeros()) - p.human_radius_m - p.robot_radius_m;
-            if d < 0.0 {
-                collision = true;
-                break;
-            }
-            dmin = dmin.min(d);
-        }
-        let end_pos = p_robot + new_vel * dt;
-        let reached = (end_pos - goal_v).norm() < p.robot_radius_m;
-
-        trajectory.push(TrajectoryPoint {
-            t_s: t,
-            x_m: pose.x_m,
-            y_m: pose.y_m,
-            yaw_rad: pose.yaw_rad,
-            v_mps: new_vel.norm(),
-            w_radps: rotation / dt,
-            people_xy_m: people.iter().map(|h| [h.pos.x, h.pos.y]).collect(),
-        });
-
-        let outcome = if t >= p.time_limit_s - 1.0 {
-            Some(Outcome::Timeout)
-        } else if collision {
-            Some(Outcome::Collision)
-        } else if reached {
-            Some(Outcome::Success)
-        } else {
-            None
-        };
-
-        // Update every agent (CrowdNav updates even on the final step).
-        path += (end_pos - p_robot).norm();
-        pose = Pose2::new(
-            end_pos.x,
-            end_pos.y,
-            crate::nav::geom::wrap_angle(pose.yaw_rad + rotation),
-        );
-        robot_vel = new_vel;
-        for (h, a) in people.iter_mut().zip(actions) {
-            h.pos += a * dt;
-            h.vel = a;
-        }
-        step += 1;
-        t = step as f64 * dt;
-        if let Some(o) = outcome {
+        compute.push((t0.elapsed() - render_s).as_secs_f64());
+        if let Some(o) = env.step(new_vel, rotation).outcome {
             break o;
         }
     };
     let mut sorted = compute.clone();
     sorted.sort_by(f64::total_cmp);
+    let dmin = env.dmin_m.max(0.0);
     Ok(EpisodeResult {
         outcome,
         contact: None,
-        sim_s: t,
+        sim_s: env.time_s(),
         wall_s: wall.elapsed().as_secs_f64(),
-        path_length_m: path,
-        min_people_distance_m: dmin.max(0.0),
-        min_clearance_m: dmin.max(0.0),
+        path_length_m: env.path_m,
+        min_people_distance_m: dmin,
+        min_clearance_m: dmin,
         decisions: compute.len() as u64,
-        frames: if setup.perception == Perception::Depth { step } else { 0 },
+        frames: if setup.perception == Perception::Depth {
+            env.step
+        } else {
+            0
+        },
         decision_hz: 1.0 / dt,
         median_compute_s: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
-        trajectory,
-        final_pose: pose,
+        final_pose: env.pose(),
+        trajectory: std::mem::take(&mut env.trajectory),
         battery_v: None,
     })
 }
@@ -477,7 +635,7 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
 pub fn run_suite(
     cfg: &Config,
     suite: &str,
-    policy: &str,
+    policy: CrowdPolicy<'_>,
     episodes: Option<usize>,
     holonomic: bool,
     perception: Perception,
@@ -486,9 +644,6 @@ pub fn run_suite(
     let Some(layout) = Layout::from_suite(suite) else {
         bail!("`{suite}` is not a CrowdNav suite ({})", CROWDNAV_SUITES.join(", "));
     };
-    if policy != "orca" {
-        bail!("policy `{policy}` does not run in the CrowdNav environment yet (known there: orca)");
-    }
     let params = CrowdNavParams::default();
     let eps = build_episodes(layout, episodes.unwrap_or(CROWDNAV_TEST_CASES), &params)?;
     let mut out = Vec::with_capacity(eps.len());
@@ -508,6 +663,7 @@ pub fn run_suite(
             perception,
             cfg,
             noise_seed: seed.wrapping_mul(31).wrapping_add(ep.seed),
+            policy,
         };
         let r = run_case(&humans, &setup).with_context(|| format!("case {}", ep.name))?;
         out.push((ep, r));
@@ -618,6 +774,7 @@ mod tests {
                 perception: Perception::Perfect,
                 cfg: &cfg,
                 noise_seed: 1,
+                policy: CrowdPolicy::Orca,
             };
             let r = run_case(&[], &setup).unwrap();
             assert_eq!(r.outcome, Outcome::Success, "holonomic {holonomic}");
@@ -641,6 +798,7 @@ mod tests {
             perception: Perception::Perfect,
             cfg: &cfg,
             noise_seed: 1,
+            policy: CrowdPolicy::Orca,
         };
         let r = run_case(&human, &setup).unwrap();
         assert_eq!(r.outcome, Outcome::Success);

@@ -23,12 +23,14 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::autonomy::Autonomy;
-use crate::app::baselines::OrcaRobot;
+use crate::app::baselines::DetectionRobot;
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
 use crate::app::telemetry::{Command, LocalPolicyKind};
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::nav::policy::il::{IlNet, MorpIl};
+use crate::nav::policy::value::net::{Kind as ValueKind, ValueNet};
+use crate::nav::policy::value::ValuePolicy;
 
 use suites::{build_suite, Episode};
 
@@ -36,12 +38,13 @@ use suites::{build_suite, Episode};
 pub struct NavBenchArgs {
     /// The local policy: rb (MORP-RB), il (MORP-IL, native model), il-original (the original
     /// network, on the original Gazebo camera and MORP's compatibility mode), orca (ORCA on depth
-    /// obstacle detection) or expert (the privileged expert that teaches MORP-IL: it sees the
-    /// simulator's truth, an upper bound).
+    /// obstacle detection), cadrl or sarl (CrowdNav's value networks on the same detection;
+    /// models from `dpoom train-rl`) or expert (the privileged expert that teaches MORP-IL: it
+    /// sees the simulator's truth, an upper bound).
     #[arg(long, default_value = "rb")]
     pub policy: String,
-    /// The MORP-IL model (safetensors, or the original `.pth`); default for `il`: `il.model`
-    /// of the configuration.
+    /// The MORP-IL model (safetensors, or the original `.pth`; default for `il`: `il.model`
+    /// of the configuration) or the CADRL/SARL model (default `models/<policy>-crowdnav.safetensors`).
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
     /// paper-dynamic, paper-static, original, floor-hazards, crossing, crowdnav-circle or
@@ -113,6 +116,12 @@ pub struct NavBenchReport {
 pub enum PolicyModel {
     None,
     Il(Box<IlNet>),
+    Value(Box<ValueNet>),
+}
+
+/// Where the shipped CADRL and SARL models are (`--model` overrides).
+pub fn default_value_model(kind: ValueKind) -> PathBuf {
+    PathBuf::from(format!("models/{}-crowdnav.safetensors", kind.name()))
 }
 
 /// Loads the model `policy` needs (`.pth` files are imported on the fly).
@@ -121,6 +130,19 @@ pub fn load_policy_model(cfg: &Config, policy: &str, model: Option<&Path>) -> an
     let path = match (policy, model) {
         ("rb" | "expert" | "orca", _) => return Ok(PolicyModel::None),
         ("il", m) => m.map(Path::to_path_buf).unwrap_or_else(|| cfg.il.model.clone()),
+        (name @ ("cadrl" | "sarl"), m) => {
+            let kind = ValueKind::parse(name)?;
+            let path = m.map(Path::to_path_buf).unwrap_or_else(|| default_value_model(kind));
+            let net = crate::app::train::rl::load_value_model(&path)?;
+            if net.meta().kind != kind {
+                anyhow::bail!(
+                    "{} holds a {} network, not {name}",
+                    path.display(),
+                    net.meta().kind.name()
+                );
+            }
+            return Ok(PolicyModel::Value(Box::new(net)));
+        }
         ("il-original", Some(m)) => m.to_path_buf(),
         ("il-original", None) => PathBuf::from("../shared/data/dpoom/models/history4.pth"),
         (other, _) => anyhow::bail!("unknown policy `{other}` (known: {})", POLICIES.join(", ")),
@@ -134,7 +156,7 @@ pub fn load_policy_model(cfg: &Config, policy: &str, model: Option<&Path>) -> an
 }
 
 /// The policies `--policy` knows.
-pub const POLICIES: [&str; 5] = ["rb", "il", "il-original", "orca", "expert"];
+pub const POLICIES: [&str; 7] = ["rb", "il", "il-original", "orca", "cadrl", "sarl", "expert"];
 
 /// Runs one episode with the named policy.
 pub fn run_one(
@@ -174,8 +196,14 @@ pub fn run_one(
         }
         ("orca", _) => {
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
-            let mut orca = OrcaRobot::new(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
+            let mut orca = DetectionRobot::orca(&cfg.robot, &cfg.orca_robot, &cfg.obstacles)?;
             Ok(run_episode(&mut sim, &mut orca, Some(ep.goal), params))
+        }
+        ("cadrl" | "sarl", PolicyModel::Value(net)) => {
+            let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;
+            let policy = ValuePolicy::new((**net).clone(), net.meta().v_pref_mps);
+            let mut robot = DetectionRobot::value(&cfg.robot, &cfg.orca_robot, &cfg.obstacles, policy)?;
+            Ok(run_episode(&mut sim, &mut robot, Some(ep.goal), params))
         }
         (other, _) => anyhow::bail!("policy `{other}` has no model loaded (known: {})", POLICIES.join(", ")),
     }
@@ -191,10 +219,22 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
     }
     let perception = crowdnav::Perception::parse(&args.perception)?;
     if crowdnav::Layout::from_suite(&args.suite).is_some() {
+        let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
+        let value_policy;
+        let policy = match (args.policy.as_str(), &model) {
+            ("orca", _) => crowdnav::CrowdPolicy::Orca,
+            (_, PolicyModel::Value(net)) => {
+                value_policy = ValuePolicy::new((**net).clone(), crowdnav::CrowdNavParams::default().robot_v_pref_mps);
+                crowdnav::CrowdPolicy::Value(&value_policy)
+            }
+            (other, _) => anyhow::bail!(
+                "policy `{other}` does not run in the CrowdNav environment (known there: orca, cadrl, sarl)"
+            ),
+        };
         let results = crowdnav::run_suite(
             cfg,
             &args.suite,
-            &args.policy,
+            policy,
             args.episodes,
             args.holonomic,
             perception,

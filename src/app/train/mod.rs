@@ -16,6 +16,7 @@ pub mod dagger;
 pub mod demos;
 pub mod expert;
 pub mod fit;
+pub mod rl;
 
 use std::fmt::Write as _;
 use std::io::{IsTerminal, Write as _};
@@ -235,10 +236,15 @@ pub fn curves_svg(stages: &[(String, Vec<EpochRow>)]) -> String {
 
 /// Writes a model file atomically (a `.part` file renamed into place).
 pub fn save_model_file(net: &IlNet, path: &Path) -> anyhow::Result<()> {
+    write_atomically(path, &net.to_bytes()?)
+}
+
+/// Writes `bytes` to `path` through a `.part` file renamed into place, so a reader never sees
+/// half a model.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let bytes = net.to_bytes()?;
     let tmp = path.with_extension("safetensors.part");
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;

@@ -9,6 +9,8 @@
 pub mod il;
 pub mod memory;
 pub mod rb;
+pub mod tensor_file;
+pub mod value;
 
 use crate::config::RobotConfig;
 use crate::hw::VelocityCommand;

@@ -28,6 +28,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::layout::LayoutSpec;
+use crate::nav::policy::tensor_file::{self, TensorFileError};
 
 /// The metadata key under which [`ModelMeta`] is stored.
 pub const META_KEY: &str = "dpoom.il";
@@ -127,6 +128,16 @@ pub enum ModelError {
     Format(String),
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
+}
+
+impl From<TensorFileError> for ModelError {
+    fn from(e: TensorFileError) -> Self {
+        match e {
+            TensorFileError::Format(m) => ModelError::Format(m),
+            TensorFileError::Tensor { name, detail } => ModelError::Tensor { name, detail },
+            TensorFileError::Candle(c) => ModelError::Candle(c),
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -311,58 +322,19 @@ impl IlNet {
     /// The safetensors bytes of this model, metadata included.
     pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
         let meta = serde_json::to_string(&self.meta).map_err(|e| ModelError::Meta(e.to_string()))?;
-        let mut raw: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (name, t) in self.tensors() {
-            let v = t.flatten_all()?.to_vec1::<f32>()?;
-            let bytes: Vec<u8> = v.iter().flat_map(|f| f.to_le_bytes()).collect();
-            raw.push((name, t.dims().to_vec(), bytes));
-        }
-        raw.sort_by(|a, b| a.0.cmp(&b.0));
-        let views = raw
-            .iter()
-            .map(|(n, shape, bytes)| {
-                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes)
-                    .map(|v| (n.clone(), v))
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| ModelError::Format(e.to_string()))?;
-        let info = HashMap::from([(META_KEY.to_string(), meta)]);
-        safetensors::serialize(views, Some(info)).map_err(|e| ModelError::Format(e.to_string()))
+        Ok(tensor_file::encode(&self.tensors(), META_KEY, meta)?)
     }
 
     /// Reads a model written by [`IlNet::to_bytes`]; `origin` names the source in errors.
     pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<Self, ModelError> {
-        let st = safetensors::SafeTensors::deserialize(bytes)
-            .map_err(|e| ModelError::Format(format!("{origin} is not a safetensors file: {e}")))?;
-        let (_, header) =
-            safetensors::SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(format!("{origin}: {e}")))?;
-        let meta_json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| {
-                ModelError::Format(format!(
-                    "{origin} has no `{META_KEY}` metadata (not a dpoom MORP-IL model; import PyTorch files \
-                     with `dpoom policy import`)"
-                ))
-            })?;
-        let meta: ModelMeta = serde_json::from_str(meta_json)
+        let (meta_json, tensors) = tensor_file::decode(
+            bytes,
+            origin,
+            META_KEY,
+            "not a dpoom MORP-IL model; import PyTorch files with `dpoom policy import`",
+        )?;
+        let meta: ModelMeta = serde_json::from_str(&meta_json)
             .map_err(|e| ModelError::Meta(format!("{origin}: `{META_KEY}` is not valid: {e}")))?;
-        let mut tensors = HashMap::new();
-        for (name, view) in st.tensors() {
-            if view.dtype() != safetensors::Dtype::F32 {
-                return Err(ModelError::Tensor {
-                    name,
-                    detail: format!("dtype {:?}, expected F32", view.dtype()),
-                });
-            }
-            let v: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            tensors.insert(name, Tensor::from_vec(v, view.shape(), &Device::Cpu)?);
-        }
         Self::from_tensors(meta, &tensors)
     }
 }

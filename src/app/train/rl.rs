@@ -1,0 +1,858 @@
+//! `dpoom train-rl --policy cadrl|sarl`: CrowdNav's training of its value networks (Chen et
+//! al. 2019, `crowd_nav/train.py`), in CrowdNav's environment ([`CrowdEnv`]).
+//!
+//! 1. **Imitation**: an ORCA robot (radius + 0.01 + `safety_space` 0.15 m) drives
+//!    `il_episodes` (3,000) circle-crossing cases; every state of an episode that ended in
+//!    success or collision is stored with its discounted return
+//!    `sum_t gamma^((t - i) dt v_pref) r_t`, and the network is fitted for `il_epochs` (50)
+//!    by SGD with momentum 0.9 (lr 0.01), batches of 100, MSE.
+//! 2. **Reinforcement**: `rl_episodes` (10,000) episodes of the value policy, epsilon-greedy
+//!    (0.5 -> 0.1 linearly over 4,000 episodes). States of successful or colliding episodes go
+//!    into the replay memory (100,000) with the target `r_i + gamma^(dt v_pref) V'(s_{i+1})`
+//!    (just `r_i` at the end), where `V'` is a target network refreshed every 50 episodes.
+//!    After every episode, 100 batches of 100 are trained (SGD momentum, lr 0.001).
+//!
+//! Training cases are drawn with CrowdNav's circle-crossing rules from numpy seeds
+//! `1000 + 100000 + k`, validation cases from `1000 + 50000 + k`; the benchmark's test cases
+//! are `1000 + i` for i < 500, so none is ever trained on. Every `eval_every` episodes the
+//! greedy policy runs `eval_episodes` validation cases. `--curves DIR` writes the training
+//! curve (per episode: phase, epsilon, outcome, loss) and the validation rows as CSV, and an
+//! SVG of the rolling success and collision rates and the loss.
+//!
+//! Departures from CrowdNav: the lookahead propagates humans at constant velocity (see
+//! [`crate::nav::policy::value`]); the training robot is holonomic with perfect perception,
+//! as CrowdNav's. The schedule's every number is a flag, so a shorter run can be made (and is
+//! recorded in the model's metadata).
+
+use std::fmt::Write as _;
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use candle_core::{Device, Tensor, Var};
+use clap::Args;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::app::baselines::{orca_robot_velocity, preferred_velocity};
+use crate::app::bench_nav::crowdnav::{generate_case, CrowdEnv, CrowdNavParams, Layout};
+use crate::app::episode::Outcome;
+use crate::config::Config;
+use crate::nav::geom::Vector2;
+use crate::nav::orca::AgentParams;
+use crate::nav::policy::value::net::{Kind, ValueMeta, ValueNet, FORMAT_VERSION};
+use crate::nav::policy::value::{action_velocity, rotate, ValuePolicy, JOINT_DIM};
+
+#[derive(Debug, Clone, Args)]
+pub struct TrainRlArgs {
+    /// cadrl or sarl.
+    #[arg(long)]
+    pub policy: String,
+    /// Where the model goes (safetensors); default `models/<policy>-crowdnav.safetensors`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue from this model (skips imitation unless `--il-episodes` is given too).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    #[arg(long)]
+    pub il_episodes: Option<usize>,
+    #[arg(long, default_value_t = 50)]
+    pub il_epochs: usize,
+    #[arg(long, default_value_t = 0.01)]
+    pub il_lr: f64,
+    /// Added to the ORCA demonstrator's radius, meters.
+    #[arg(long, default_value_t = 0.15)]
+    pub safety_space: f64,
+    #[arg(long, default_value_t = 10_000)]
+    pub rl_episodes: usize,
+    #[arg(long, default_value_t = 0.001)]
+    pub rl_lr: f64,
+    /// Training batches after every RL episode.
+    #[arg(long, default_value_t = 100)]
+    pub train_batches: usize,
+    #[arg(long, default_value_t = 100)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 0.5)]
+    pub epsilon_start: f64,
+    #[arg(long, default_value_t = 0.1)]
+    pub epsilon_end: f64,
+    /// Episodes over which epsilon falls linearly.
+    #[arg(long, default_value_t = 4000)]
+    pub epsilon_decay: usize,
+    /// Episodes between target-network refreshes.
+    #[arg(long, default_value_t = 50)]
+    pub target_update: usize,
+    /// Replay memory size (states).
+    #[arg(long, default_value_t = 100_000)]
+    pub capacity: usize,
+    #[arg(long, default_value_t = 0.9)]
+    pub gamma: f64,
+    /// Episodes between validation runs (0: only at the end).
+    #[arg(long, default_value_t = 1000)]
+    pub eval_every: usize,
+    #[arg(long, default_value_t = 100)]
+    pub eval_episodes: usize,
+    /// Episodes between checkpoints written over `--out` (0: only at the end).
+    #[arg(long, default_value_t = 1000)]
+    pub checkpoint_every: usize,
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Folder for the training curves (CSV + SVG).
+    #[arg(long)]
+    pub curves: Option<PathBuf>,
+}
+
+/// First numpy case index of the training cases (seed `1000 + index`).
+pub const TRAIN_CASE_BASE: u64 = 100_000;
+/// First numpy case index of the validation cases.
+pub const VAL_CASE_BASE: u64 = 50_000;
+/// CrowdNav's default number of imitation episodes.
+pub const IL_EPISODES: usize = 3000;
+
+/// The replay memory: rotated joint states `[humans x 13]` and value targets.
+#[derive(Debug, Clone)]
+pub struct Memory {
+    humans: usize,
+    capacity: usize,
+    states: Vec<Vec<f32>>,
+    values: Vec<f32>,
+    next: usize,
+}
+
+impl Memory {
+    pub fn new(humans: usize, capacity: usize) -> Self {
+        Self {
+            humans,
+            capacity: capacity.max(1),
+            states: Vec::new(),
+            values: Vec::new(),
+            next: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.states.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty()
+    }
+
+    /// Adds one state; the oldest is overwritten once full.
+    pub fn push(&mut self, state: Vec<f32>, value: f32) {
+        debug_assert_eq!(state.len(), self.humans * JOINT_DIM);
+        if self.states.len() < self.capacity {
+            self.states.push(state);
+            self.values.push(value);
+        } else {
+            self.states[self.next] = state;
+            self.values[self.next] = value;
+        }
+        self.next = (self.next + 1) % self.capacity;
+    }
+
+    fn batch(&self, idx: &[usize]) -> candle_core::Result<(Tensor, Tensor)> {
+        let mut x = Vec::with_capacity(idx.len() * self.humans * JOINT_DIM);
+        let mut y = Vec::with_capacity(idx.len());
+        for &i in idx {
+            x.extend_from_slice(&self.states[i]);
+            y.push(self.values[i]);
+        }
+        Ok((
+            Tensor::from_vec(x, (idx.len(), self.humans, JOINT_DIM), &Device::Cpu)?,
+            Tensor::from_vec(y, idx.len(), &Device::Cpu)?,
+        ))
+    }
+}
+
+/// SGD with momentum (PyTorch's form: `v = mu v + g`, `p -= lr v`), as CrowdNav trains.
+pub struct MomentumSgd {
+    vars: Vec<Var>,
+    velocity: Vec<Option<Tensor>>,
+    pub lr: f64,
+    momentum: f64,
+}
+
+impl MomentumSgd {
+    pub fn new(vars: Vec<Var>, lr: f64, momentum: f64) -> Self {
+        let n = vars.len();
+        Self {
+            vars,
+            velocity: vec![None; n],
+            lr,
+            momentum,
+        }
+    }
+
+    /// One step on the MSE of `net` over `(x, y)`; returns the loss.
+    pub fn step(&mut self, net: &ValueNet, x: &Tensor, y: &Tensor) -> candle_core::Result<f32> {
+        let loss = (net.forward(x)? - y)?.sqr()?.mean_all()?;
+        let grads = loss.backward()?;
+        for (var, vel) in self.vars.iter().zip(self.velocity.iter_mut()) {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let v = match vel.take() {
+                Some(prev) => ((prev * self.momentum)? + g)?,
+                None => g.clone(),
+            };
+            var.set(&(var.as_tensor() - (&v * self.lr)?)?)?;
+            *vel = Some(v);
+        }
+        loss.to_scalar::<f32>()
+    }
+}
+
+/// Who drives a training episode.
+enum Driver<'a> {
+    /// The ORCA demonstrator with its safety space.
+    Orca(AgentParams),
+    /// The value policy, epsilon-greedy.
+    Value {
+        policy: &'a ValuePolicy,
+        epsilon: f64,
+        rng: &'a mut ChaCha8Rng,
+    },
+}
+
+/// One episode: the rotated joint state before each step, the rewards, the outcome.
+pub struct Rollout {
+    pub states: Vec<Vec<f32>>,
+    pub rewards: Vec<f64>,
+    pub outcome: Outcome,
+    pub time_s: f64,
+}
+
+fn joint_state(env: &CrowdEnv<'_>) -> Vec<f32> {
+    let me = env.self_state();
+    env.human_states().iter().flat_map(|h| rotate(&me, h, true)).collect()
+}
+
+fn rollout(p: &CrowdNavParams, case: u64, driver: &mut Driver<'_>, scratch: &mut Vec<f32>) -> anyhow::Result<Rollout> {
+    let humans = generate_case(Layout::Circle, case, p)?;
+    let mut env = CrowdEnv::new(p, &humans, false);
+    let mut states = Vec::new();
+    let mut rewards = Vec::new();
+    let goal = Vector2::new(env.goal().x_m, env.goal().y_m);
+    loop {
+        states.push(joint_state(&env));
+        let me = env.self_state();
+        let v = match driver {
+            Driver::Orca(agent) => {
+                let obstacles: Vec<_> = env
+                    .human_states()
+                    .iter()
+                    .map(|h| crate::nav::obstacles::Obstacle {
+                        position: crate::nav::geom::Point2::new(h.px, h.py),
+                        velocity: Vector2::new(h.vx, h.vy),
+                        radius_m: h.radius_m + p.orca_radius_pad_m,
+                        track_id: None,
+                    })
+                    .collect();
+                let pos = Vector2::new(me.px, me.py);
+                let pref = preferred_velocity(pos, goal, p.robot_v_pref_mps);
+                let v = orca_robot_velocity(agent, pos, Vector2::new(me.vx, me.vy), pref, &obstacles, p.time_step_s);
+                let s = v.norm();
+                if s > p.robot_v_pref_mps {
+                    v * (p.robot_v_pref_mps / s)
+                } else {
+                    v
+                }
+            }
+            Driver::Value { policy, epsilon, rng } => {
+                let action = if rng.random::<f64>() < *epsilon {
+                    policy.space.actions[rng.random_range(0..policy.space.len())]
+                } else {
+                    policy.choose(&me, &env.human_states(), scratch)?.action
+                };
+                action_velocity(action, me.theta_rad)
+            }
+        };
+        let step = env.step(v, 0.0);
+        rewards.push(step.reward);
+        if let Some(outcome) = step.outcome {
+            return Ok(Rollout {
+                states,
+                rewards,
+                outcome,
+                time_s: env.time_s(),
+            });
+        }
+    }
+}
+
+/// The discounted returns of an imitation episode (CrowdNav's `update_memory` for IL).
+pub fn discounted_returns(rewards: &[f64], gamma_bar: f64) -> Vec<f64> {
+    let mut out = vec![0.0; rewards.len()];
+    let mut acc = 0.0;
+    for i in (0..rewards.len()).rev() {
+        acc = rewards[i] + gamma_bar * acc;
+        out[i] = acc;
+    }
+    out
+}
+
+/// RL targets: `r_i + gamma_bar V'(s_{i+1})`, the last state just its reward.
+fn td_targets(r: &Rollout, target: &ValueNet, humans: usize, gamma_bar: f64) -> anyhow::Result<Vec<f64>> {
+    let n = r.states.len();
+    let next_values = if n > 1 {
+        let flat: Vec<f32> = r.states[1..].iter().flatten().copied().collect();
+        target.values(&flat, n - 1, humans)?
+    } else {
+        Vec::new()
+    };
+    Ok((0..n)
+        .map(|i| {
+            if i + 1 == n {
+                r.rewards[i]
+            } else {
+                r.rewards[i] + gamma_bar * next_values[i] as f64
+            }
+        })
+        .collect())
+}
+
+/// One row of the training curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct CurveRow {
+    pub phase: &'static str,
+    pub episode: usize,
+    pub epsilon: f64,
+    pub outcome: Outcome,
+    pub time_s: f64,
+    /// Mean training loss after this episode (RL), or of the epoch (IL rows, `episode` = epoch).
+    pub loss: f64,
+}
+
+/// One validation run.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    pub episode: usize,
+    pub success_rate: f64,
+    pub collision_rate: f64,
+    pub timeout_rate: f64,
+    pub mean_time_s: Option<f64>,
+}
+
+fn evaluate(policy: &ValuePolicy, p: &CrowdNavParams, episodes: usize, at: usize) -> anyhow::Result<EvalRow> {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut scratch = Vec::new();
+    let mut counts = [0usize; 3];
+    let mut times = Vec::new();
+    for k in 0..episodes {
+        let mut driver = Driver::Value {
+            policy,
+            epsilon: 0.0,
+            rng: &mut rng,
+        };
+        let r = rollout(p, VAL_CASE_BASE + k as u64, &mut driver, &mut scratch)?;
+        match r.outcome {
+            Outcome::Success => {
+                counts[0] += 1;
+                times.push(r.time_s);
+            }
+            Outcome::Collision => counts[1] += 1,
+            Outcome::Timeout | Outcome::Finished => counts[2] += 1,
+        }
+    }
+    let n = episodes.max(1) as f64;
+    Ok(EvalRow {
+        episode: at,
+        success_rate: counts[0] as f64 / n,
+        collision_rate: counts[1] as f64 / n,
+        timeout_rate: counts[2] as f64 / n,
+        mean_time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
+    })
+}
+
+/// Everything a run produced.
+pub struct RlReport {
+    pub net: ValueNet,
+    pub curve: Vec<CurveRow>,
+    pub evals: Vec<EvalRow>,
+}
+
+fn check_args(a: &TrainRlArgs) -> anyhow::Result<()> {
+    let prob = |name: &str, v: f64| {
+        if !(0.0..=1.0).contains(&v) {
+            bail!("--{name} {v} must be within [0, 1]");
+        }
+        Ok(())
+    };
+    prob("epsilon-start", a.epsilon_start)?;
+    prob("epsilon-end", a.epsilon_end)?;
+    if !(a.gamma > 0.0 && a.gamma <= 1.0) {
+        bail!("--gamma {} must be in (0, 1]", a.gamma);
+    }
+    for (name, v) in [("il-lr", a.il_lr), ("rl-lr", a.rl_lr)] {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("--{name} {v} must be a positive number");
+        }
+    }
+    if !(a.safety_space.is_finite() && (0.0..=1.0).contains(&a.safety_space)) {
+        bail!("--safety-space {} must be within [0, 1] m", a.safety_space);
+    }
+    if a.batch == 0 || a.capacity == 0 {
+        bail!("--batch and --capacity must be at least 1");
+    }
+    Ok(())
+}
+
+/// Shuffled minibatches of `memory`, in place of a PyTorch `DataLoader(shuffle=True)`.
+fn epoch_batches(n: usize, batch: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<usize>> {
+    let mut idx: Vec<usize> = (0..n).collect();
+    rand::seq::SliceRandom::shuffle(idx.as_mut_slice(), rng);
+    idx.chunks(batch).map(<[usize]>::to_vec).collect()
+}
+
+/// Runs the whole schedule. `progress` gets a line per episode or epoch.
+pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnMut(&str)) -> anyhow::Result<RlReport> {
+    check_args(args)?;
+    let kind = Kind::parse(&args.policy)?;
+    let p = CrowdNavParams::default();
+    let humans = p.human_num;
+    let il_episodes = args
+        .il_episodes
+        .unwrap_or(if start.is_some() { 0 } else { IL_EPISODES });
+    let source = format!(
+        "dpoom train-rl --policy {} --il-episodes {il_episodes} --il-epochs {} --rl-episodes {} --train-batches {} \
+         --batch {} --seed {} (CrowdNav circle crossing, holonomic, perfect perception)",
+        kind.name(),
+        args.il_epochs,
+        args.rl_episodes,
+        args.train_batches,
+        args.batch,
+        args.seed
+    );
+    let net = match start {
+        Some(n) => {
+            if n.meta().kind != kind {
+                bail!("--init holds a {} network, not {}", n.meta().kind.name(), kind.name());
+            }
+            n
+        }
+        None => ValueNet::init(
+            ValueMeta {
+                format_version: FORMAT_VERSION,
+                kind,
+                holonomic: true,
+                v_pref_mps: p.robot_v_pref_mps,
+                source: source.clone(),
+            },
+            args.seed,
+        )?,
+    };
+    let mut net = net;
+    net.meta_mut().source = source;
+    let gamma_bar = args.gamma.powf(p.time_step_s * p.robot_v_pref_mps);
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut memory = Memory::new(humans, args.capacity);
+    let mut curve = Vec::new();
+    let mut evals = Vec::new();
+    let mut scratch = Vec::new();
+    let mut case = TRAIN_CASE_BASE;
+
+    // 1. Imitation of ORCA.
+    if il_episodes > 0 {
+        let (nd, nn, th, tho) = p.orca;
+        let demo = AgentParams::new(
+            nd,
+            nn,
+            th,
+            tho,
+            p.robot_radius_m + p.orca_radius_pad_m + args.safety_space,
+            p.robot_v_pref_mps,
+        );
+        let mut kept = 0;
+        for k in 0..il_episodes {
+            let r = rollout(&p, case, &mut Driver::Orca(demo), &mut scratch)?;
+            case += 1;
+            if matches!(r.outcome, Outcome::Success | Outcome::Collision) {
+                kept += 1;
+                for (s, v) in r.states.into_iter().zip(discounted_returns(&r.rewards, gamma_bar)) {
+                    memory.push(s, v as f32);
+                }
+            }
+            if (k + 1) % 500 == 0 || k + 1 == il_episodes {
+                progress(&format!(
+                    "imitation: {}/{il_episodes} ORCA episodes ({kept} kept, {} states)",
+                    k + 1,
+                    memory.len()
+                ));
+            }
+        }
+        if memory.is_empty() {
+            bail!("the ORCA demonstrator produced no usable episode");
+        }
+        let mut opt = MomentumSgd::new(net.vars(), args.il_lr, 0.9);
+        for epoch in 1..=args.il_epochs {
+            let mut sum = 0.0;
+            let batches = epoch_batches(memory.len(), args.batch, &mut rng);
+            for b in &batches {
+                let (x, y) = memory.batch(b)?;
+                sum += opt.step(&net, &x, &y)? as f64;
+            }
+            let loss = sum / batches.len().max(1) as f64;
+            curve.push(CurveRow {
+                phase: "il",
+                episode: epoch,
+                epsilon: 0.0,
+                outcome: Outcome::Success,
+                time_s: 0.0,
+                loss,
+            });
+            progress(&format!("imitation: epoch {epoch}/{} loss {loss:.5}", args.il_epochs));
+        }
+        let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
+        evals.push(evaluate(&policy, &p, args.eval_episodes, 0)?);
+    }
+
+    // 2. Reinforcement learning.
+    if args.rl_episodes > 0 {
+        let target = net.deep_copy()?;
+        let mut opt = MomentumSgd::new(net.vars(), args.rl_lr, 0.9);
+        let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
+        let mut recent: std::collections::VecDeque<Outcome> = std::collections::VecDeque::new();
+        for episode in 1..=args.rl_episodes {
+            let frac = ((episode - 1) as f64 / args.epsilon_decay.max(1) as f64).min(1.0);
+            let epsilon = args.epsilon_start + (args.epsilon_end - args.epsilon_start) * frac;
+            let r = rollout(
+                &p,
+                case,
+                &mut Driver::Value {
+                    policy: &policy,
+                    epsilon,
+                    rng: &mut rng,
+                },
+                &mut scratch,
+            )?;
+            case += 1;
+            if matches!(r.outcome, Outcome::Success | Outcome::Collision) {
+                let targets = td_targets(&r, &target, humans, gamma_bar)?;
+                for (s, v) in r.states.iter().zip(targets) {
+                    memory.push(s.clone(), v as f32);
+                }
+            }
+            let mut sum = 0.0;
+            let mut done = 0;
+            if memory.len() >= args.batch {
+                for _ in 0..args.train_batches {
+                    let idx: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..memory.len())).collect();
+                    let (x, y) = memory.batch(&idx)?;
+                    sum += opt.step(&net, &x, &y)? as f64;
+                    done += 1;
+                }
+            }
+            let loss = if done > 0 { sum / done as f64 } else { f64::NAN };
+            recent.push_back(r.outcome);
+            if recent.len() > 100 {
+                recent.pop_front();
+            }
+            curve.push(CurveRow {
+                phase: "rl",
+                episode,
+                epsilon,
+                outcome: r.outcome,
+                time_s: r.time_s,
+                loss,
+            });
+            if episode % args.target_update.max(1) == 0 {
+                target.load_from(&net)?;
+            }
+            let rate = |o: Outcome| recent.iter().filter(|x| **x == o).count() as f64 / recent.len() as f64;
+            progress(&format!(
+                "rl: episode {episode}/{} eps {epsilon:.2} last-100 success {:.2} collision {:.2} loss {loss:.5}",
+                args.rl_episodes,
+                rate(Outcome::Success),
+                rate(Outcome::Collision)
+            ));
+            if args.eval_every > 0 && episode % args.eval_every == 0 && episode < args.rl_episodes {
+                let e = evaluate(&policy, &p, args.eval_episodes, episode)?;
+                progress(&format!(
+                    "validation at {episode}: success {:.2} collision {:.2} timeout {:.2}",
+                    e.success_rate, e.collision_rate, e.timeout_rate
+                ));
+                evals.push(e);
+            }
+            if args.checkpoint_every > 0 && episode % args.checkpoint_every == 0 {
+                if let Some(out) = &args.out {
+                    save_value_model(&net, out)?;
+                }
+            }
+        }
+        let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
+        evals.push(evaluate(&policy, &p, args.eval_episodes, args.rl_episodes)?);
+    }
+    Ok(RlReport { net, curve, evals })
+}
+
+/// The training curve as CSV.
+pub fn curve_csv(rows: &[CurveRow]) -> String {
+    let mut s = String::from("phase,episode,epsilon,outcome,time_s,loss\n");
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{:.4},{:?},{:.2},{:.6}",
+            r.phase, r.episode, r.epsilon, r.outcome, r.time_s, r.loss
+        );
+    }
+    s
+}
+
+/// The validation runs as CSV.
+pub fn evals_csv(rows: &[EvalRow]) -> String {
+    let mut s = String::from("episode,success_rate,collision_rate,timeout_rate,mean_time_s\n");
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{:.3},{:.3},{:.3},{}",
+            r.episode,
+            r.success_rate,
+            r.collision_rate,
+            r.timeout_rate,
+            r.mean_time_s.map(|t| format!("{t:.2}")).unwrap_or_default()
+        );
+    }
+    s
+}
+
+/// An SVG of the RL phase: the success and collision rates over the last 100 episodes (green,
+/// red; 0..1) and the loss (black, scaled to its maximum), per episode.
+pub fn curve_svg(kind: &str, rows: &[CurveRow]) -> String {
+    let rl: Vec<&CurveRow> = rows.iter().filter(|r| r.phase == "rl").collect();
+    let n = rl.len().max(2);
+    let (w, h, pad) = (640.0, 320.0, 40.0);
+    let x = |i: usize| pad + (w - 2.0 * pad) * i as f64 / (n - 1) as f64;
+    let y = |v: f64| h - pad - (h - 2.0 * pad) * v.clamp(0.0, 1.0);
+    let top = rl.iter().map(|r| r.loss).filter(|v| v.is_finite()).fold(1e-9, f64::max);
+    let rolling = |o: Outcome| -> String {
+        let mut pts = Vec::new();
+        let mut window = std::collections::VecDeque::new();
+        for (i, r) in rl.iter().enumerate() {
+            window.push_back(r.outcome == o);
+            if window.len() > 100 {
+                window.pop_front();
+            }
+            let rate = window.iter().filter(|b| **b).count() as f64 / window.len() as f64;
+            pts.push(format!("{:.1},{:.1}", x(i), y(rate)));
+        }
+        pts.join(" ")
+    };
+    let loss: Vec<String> = rl
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.loss.is_finite())
+        .map(|(i, r)| format!("{:.1},{:.1}", x(i), y(r.loss / top)))
+        .collect();
+    format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\">\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\
+         <text x=\"{pad}\" y=\"20\">{kind} RL: last-100 success (green), collision (red), loss (black, max {top:.4}); {} episodes</text>\
+         <polyline fill=\"none\" stroke=\"green\" points=\"{}\"/><polyline fill=\"none\" stroke=\"red\" points=\"{}\"/>\
+         <polyline fill=\"none\" stroke=\"black\" stroke-width=\"0.5\" points=\"{}\"/></svg>\n",
+        rl.len(),
+        rolling(Outcome::Success),
+        rolling(Outcome::Collision),
+        loss.join(" ")
+    )
+}
+
+/// Writes a value model atomically (a `.part` file renamed into place).
+pub fn save_value_model(net: &ValueNet, path: &Path) -> anyhow::Result<()> {
+    super::write_atomically(path, &net.to_bytes()?)
+}
+
+/// Loads a value model.
+pub fn load_value_model(path: &Path) -> anyhow::Result<ValueNet> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading the model {}", path.display()))?;
+    Ok(ValueNet::from_bytes(&bytes, &path.display().to_string())?)
+}
+
+pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
+    let kind = Kind::parse(&args.policy)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| crate::app::bench_nav::default_value_model(kind));
+    let start = args.init.as_deref().map(load_value_model).transpose()?;
+    let args = TrainRlArgs {
+        out: Some(out.clone()),
+        ..args.clone()
+    };
+    let tty = std::io::stderr().is_terminal();
+    let wall = Instant::now();
+    let mut last_print = Instant::now();
+    let mut progress = |line: &str| {
+        if tty {
+            eprint!("\r[{:>6.0} s] {line}\x1b[K", wall.elapsed().as_secs_f64());
+            let _ = std::io::stderr().flush();
+        } else if last_print.elapsed().as_secs_f64() >= 10.0 || !line.starts_with("rl: episode") {
+            eprintln!("[{:>6.0} s] {line}", wall.elapsed().as_secs_f64());
+            last_print = Instant::now();
+        }
+    };
+    let report = train(&args, start, &mut progress)?;
+    if tty {
+        eprintln!();
+    }
+    save_value_model(&report.net, &out)?;
+    if let Some(dir) = &args.curves {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(dir.join("curve.csv"), curve_csv(&report.curve))?;
+        std::fs::write(dir.join("validation.csv"), evals_csv(&report.evals))?;
+        std::fs::write(dir.join("curve.svg"), curve_svg(kind.name(), &report.curve))?;
+    }
+    println!("model: {} ({:.0} s)", out.display(), wall.elapsed().as_secs_f64());
+    print!("{}", evals_csv(&report.evals));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nav::policy::value::{HumanState, SelfState};
+
+    fn meta(kind: Kind) -> ValueMeta {
+        ValueMeta {
+            format_version: FORMAT_VERSION,
+            kind,
+            holonomic: true,
+            v_pref_mps: 1.0,
+            source: "test".into(),
+        }
+    }
+
+    /// Crowds whose value is a known function of the goal distance and the nearest human.
+    fn synthetic(n: usize, seed: u64) -> Memory {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut m = Memory::new(3, n);
+        for _ in 0..n {
+            let s = SelfState {
+                px: 0.0,
+                py: rng.random_range(-4.0..4.0),
+                vx: 0.0,
+                vy: rng.random_range(0.0..1.0),
+                radius_m: 0.3,
+                gx: 0.0,
+                gy: 4.0,
+                v_pref_mps: 1.0,
+                theta_rad: 0.0,
+            };
+            let hs: Vec<HumanState> = (0..3)
+                .map(|_| HumanState {
+                    px: rng.random_range(-4.0..4.0),
+                    py: rng.random_range(-4.0..4.0),
+                    vx: rng.random_range(-1.0..1.0),
+                    vy: rng.random_range(-1.0..1.0),
+                    radius_m: 0.3,
+                })
+                .collect();
+            let dg = 4.0 - s.py;
+            let near = hs
+                .iter()
+                .map(|h| (h.px - s.px).hypot(h.py - s.py))
+                .fold(f64::INFINITY, f64::min);
+            let value = 0.9f64.powf(dg) - if near < 1.0 { 0.3 } else { 0.0 };
+            m.push(hs.iter().flat_map(|h| rotate(&s, h, true)).collect(), value as f32);
+        }
+        m
+    }
+
+    /// Both networks learn a value that depends on the goal and on the crowd: the loss falls
+    /// well below the targets' variance (which a network without gradients would stay at).
+    #[test]
+    fn both_networks_fit_a_known_value_function() {
+        for kind in [Kind::Cadrl, Kind::Sarl] {
+            let net = ValueNet::init(meta(kind), 1).unwrap();
+            let train = synthetic(2000, 1);
+            let mean = train.values.iter().sum::<f32>() / train.len() as f32;
+            let var = train.values.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / train.len() as f32;
+            let mut opt = MomentumSgd::new(net.vars(), 0.01, 0.9);
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            let mut last = f32::NAN;
+            for _ in 0..15 {
+                let mut sum = 0.0;
+                let batches = epoch_batches(train.len(), 100, &mut rng);
+                for b in &batches {
+                    let (x, y) = train.batch(b).unwrap();
+                    sum += opt.step(&net, &x, &y).unwrap();
+                }
+                last = sum / batches.len() as f32;
+            }
+            assert!(last < 0.35 * var, "{kind:?}: loss {last} against a variance of {var}");
+        }
+    }
+
+    #[test]
+    fn returns_are_discounted_sums() {
+        let r = discounted_returns(&[0.0, -0.1, 1.0], 0.5);
+        assert_eq!(r, vec![-0.05 + 0.25, -0.1 + 0.5, 1.0]);
+    }
+
+    #[test]
+    fn memory_overwrites_the_oldest_once_full() {
+        let mut m = Memory::new(1, 2);
+        for k in 0..3 {
+            m.push(vec![k as f32; JOINT_DIM], k as f32);
+        }
+        assert_eq!(m.len(), 2);
+        assert_eq!(m.values, vec![2.0, 1.0]);
+    }
+
+    #[test]
+    fn bad_schedules_are_refused_with_the_flag_named() {
+        let base = TrainRlArgs {
+            policy: "sarl".into(),
+            out: None,
+            init: None,
+            il_episodes: Some(1),
+            il_epochs: 1,
+            il_lr: 0.01,
+            safety_space: 0.15,
+            rl_episodes: 0,
+            rl_lr: 0.001,
+            train_batches: 1,
+            batch: 10,
+            epsilon_start: 0.5,
+            epsilon_end: 0.1,
+            epsilon_decay: 10,
+            target_update: 5,
+            capacity: 100,
+            gamma: 0.9,
+            eval_every: 0,
+            eval_episodes: 1,
+            checkpoint_every: 0,
+            seed: 1,
+            curves: None,
+        };
+        let e = check_args(&TrainRlArgs {
+            epsilon_start: 1.5,
+            ..base.clone()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--epsilon-start 1.5"), "{e}");
+        let e = check_args(&TrainRlArgs {
+            rl_lr: -1.0,
+            ..base.clone()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--rl-lr -1"), "{e}");
+        let e = train(
+            &TrainRlArgs {
+                policy: "lstm".into(),
+                ..base.clone()
+            },
+            None,
+            &mut |_| {},
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("lstm"), "{e}");
+        assert!(check_args(&base).is_ok());
+    }
+}
