@@ -10,9 +10,11 @@
 //! obstacle pipeline of [`crate::nav::obstacles`], voxel grid, clusters and tracking), "decision"
 //! what follows (MORP-RB's rule; ORCA's linear program and the unicycle conversion), "total"
 //! their sum, the ratio of totals to MORP-RB's, and the total times the platform factor (the
-//! compute delay the navigation benchmark applies, standing for the target computer). Methods
-//! whose policies do not exist yet (CADRL, SARL), or MORP-IL without a loadable `il.model`, are
-//! listed as not available.
+//! compute delay the navigation benchmark applies, standing for the target computer). CADRL and
+//! SARL decide on the same tracked obstacles as ORCA (their depth column is ORCA's pipeline):
+//! one-step lookahead over 81 actions, every obstacle in view a "human" of the value network.
+//! A method whose model cannot be loaded (MORP-IL's `il.model`, `--cadrl`, `--sarl`) is listed
+//! as not available, with the reason.
 
 use std::fmt::Write as _;
 use std::time::Instant;
@@ -31,6 +33,8 @@ use crate::nav::geom::Pose2;
 use crate::nav::morp::{MorpOutput, MorpScanner};
 use crate::nav::obstacles::ObstaclePipeline;
 use crate::nav::policy::rb::MorpRb;
+use crate::nav::policy::value::net::Kind as ValueKind;
+use crate::nav::policy::value::ValuePolicy;
 use crate::nav::policy::{LocalPolicy, PolicyInput};
 
 #[derive(Debug, Clone, Args)]
@@ -51,6 +55,12 @@ pub struct RuntimeArgs {
     pub data: std::path::PathBuf,
     #[arg(long)]
     pub json: bool,
+    /// The CADRL model (default: the shipped `models/cadrl-crowdnav.safetensors`).
+    #[arg(long, value_name = "FILE")]
+    pub cadrl: Option<std::path::PathBuf>,
+    /// The SARL model (default: the shipped `models/sarl-crowdnav.safetensors`).
+    #[arg(long, value_name = "FILE")]
+    pub sarl: Option<std::path::PathBuf>,
 }
 
 /// One method's row of Table II. Times in milliseconds; `None` where the method is not
@@ -74,6 +84,9 @@ pub struct RuntimeReport {
     pub width_px: usize,
     pub height_px: usize,
     pub platform_factor: f64,
+    /// Obstacles the detection pipeline reported per frame, on average (the value networks'
+    /// crowd size).
+    pub mean_obstacles: f64,
     pub rows: Vec<RuntimeRow>,
 }
 
@@ -141,6 +154,31 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
     // MORP-IL from `il.model`; without a usable model its row says why.
     let mut il = crate::app::train::load_il_policy(cfg).map_err(|e| format!("{e:#}"));
     let mut il_dec = Vec::new();
+    // CADRL and SARL on the detected obstacles; without a usable model the row says why.
+    let mut value_robots: Vec<(&str, Result<DetectionRobot, String>, Vec<f64>)> = [
+        ("CADRL (depth detection)", ValueKind::Cadrl, &args.cadrl),
+        ("SARL (depth detection)", ValueKind::Sarl, &args.sarl),
+    ]
+    .into_iter()
+    .map(|(name, kind, path)| {
+        let path = path
+            .clone()
+            .unwrap_or_else(|| crate::app::bench_nav::default_value_model(kind));
+        let robot = crate::app::train::rl::load_value_model(&path)
+            .and_then(|net| {
+                let policy = ValuePolicy::new(net.clone(), net.meta().v_pref_mps);
+                Ok(DetectionRobot::value(
+                    &cfg.robot,
+                    &cfg.orca_robot,
+                    &cfg.obstacles,
+                    policy,
+                )?)
+            })
+            .map_err(|e| format!("{e:#}"));
+        (name, robot, Vec::new())
+    })
+    .collect();
+    let mut obstacle_count = 0usize;
     let mut morp_out = MorpOutput::default();
     let (mut rb_depth, mut rb_dec) = (Vec::new(), Vec::new());
     let (mut orca_depth, mut orca_dec) = (Vec::new(), Vec::new());
@@ -184,6 +222,14 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
             let t2 = Instant::now();
             orca_depth.push((t1 - t0).as_secs_f64());
             orca_dec.push((t2 - t1).as_secs_f64());
+            obstacle_count += obstacles.len();
+            for (_, robot, times) in value_robots.iter_mut() {
+                if let Ok(robot) = robot {
+                    let t0 = Instant::now();
+                    std::hint::black_box(robot.command(&state, obstacles));
+                    times.push(t0.elapsed().as_secs_f64());
+                }
+            }
         }
     }
     let ms = |v: &mut Vec<f64>| median(v) * 1e3;
@@ -210,22 +256,28 @@ pub fn measure(cfg: &Config, args: &RuntimeArgs) -> anyhow::Result<RuntimeReport
         ratio_to_rb: None,
         total_on_platform_ms: None,
     };
+    let mut rows = vec![
+        row("MORP-RB", rbd, rbc),
+        match &il {
+            Ok(_) => row("MORP-IL", rbd, ms(&mut il_dec)),
+            Err(why) => missing("MORP-IL", &format!("not available: {why}")),
+        },
+        row("ORCA (depth detection)", od, oc),
+    ];
+    for (name, robot, times) in value_robots.iter_mut() {
+        rows.push(match robot {
+            Ok(_) => row(name, od, ms(times)),
+            Err(why) => missing(name, &format!("not available: {why}")),
+        });
+    }
     Ok(RuntimeReport {
         frames: frames.len(),
         reps: args.reps,
         width_px: intr.width,
         height_px: intr.height,
         platform_factor: args.platform_factor,
-        rows: vec![
-            row("MORP-RB", rbd, rbc),
-            match &il {
-                Ok(_) => row("MORP-IL", rbd, ms(&mut il_dec)),
-                Err(why) => missing("MORP-IL", &format!("not available: {why}")),
-            },
-            row("ORCA (depth detection)", od, oc),
-            missing("CADRL (depth detection)", "not available (no CADRL policy yet)"),
-            missing("SARL (depth detection)", "not available (no SARL policy yet)"),
-        ],
+        mean_obstacles: obstacle_count as f64 / (frames.len() * args.reps) as f64,
+        rows,
     })
 }
 
@@ -234,8 +286,9 @@ pub fn markdown(r: &RuntimeReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "Per-step compute, medians over {} frames x {} reps ({}x{}); platform factor {}.\n",
-        r.frames, r.reps, r.width_px, r.height_px, r.platform_factor
+        "Per-step compute, medians over {} frames x {} reps ({}x{}); platform factor {}; {:.1} obstacles \
+         detected per frame.\n",
+        r.frames, r.reps, r.width_px, r.height_px, r.platform_factor, r.mean_obstacles
     );
     let _ = writeln!(
         s,
@@ -256,7 +309,8 @@ pub fn markdown(r: &RuntimeReport) -> String {
                 f(row.total_on_platform_ms, 2)
             );
         } else {
-            let _ = writeln!(s, "| {} | not available | | | | |", row.method);
+            let why = row.note.as_deref().unwrap_or("not available");
+            let _ = writeln!(s, "| {} | {why} | | | | |", row.method);
         }
     }
     s
@@ -290,6 +344,8 @@ mod tests {
             seed: 1,
             data: "/nonexistent".into(),
             json: false,
+            cadrl: None,
+            sarl: Some("/nonexistent/sarl.safetensors".into()),
         };
         let r = measure(&cfg, &args).unwrap();
         assert_eq!(r.frames, 3);
@@ -304,6 +360,37 @@ mod tests {
         for m in ["MORP-RB", "MORP-IL", "ORCA", "CADRL", "SARL", "not available"] {
             assert!(md.contains(m), "{m} missing from\n{md}");
         }
+        // A model that is not there: its row says which file.
+        let sarl = r.rows.iter().find(|r| r.method.starts_with("SARL")).unwrap();
+        assert!(
+            !sarl.available && sarl.note.as_deref().unwrap().contains("/nonexistent/sarl"),
+            "{sarl:?}"
+        );
+        // A loadable model: timed like the others.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.safetensors");
+        let net = crate::nav::policy::value::net::ValueNet::init(
+            crate::nav::policy::value::net::ValueMeta {
+                format_version: crate::nav::policy::value::net::FORMAT_VERSION,
+                kind: ValueKind::Cadrl,
+                holonomic: true,
+                v_pref_mps: 1.0,
+                source: "test".into(),
+            },
+            1,
+        )
+        .unwrap();
+        crate::app::train::rl::save_value_model(&net, &path).unwrap();
+        let r = measure(
+            &cfg,
+            &RuntimeArgs {
+                cadrl: Some(path),
+                ..args.clone()
+            },
+        )
+        .unwrap();
+        let cadrl = r.rows.iter().find(|r| r.method.starts_with("CADRL")).unwrap();
+        assert!(cadrl.available && cadrl.decision_ms.unwrap() >= 0.0, "{cadrl:?}");
         assert!(measure(&cfg, &RuntimeArgs { frames: 0, ..args }).is_err());
     }
 }

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use dpoom::app::bench_nav::suites::{build_suite, Episode};
-use dpoom::app::bench_nav::{run_one, run_suite, NavBenchArgs, PolicyModel};
+use dpoom::app::bench_nav::{run_all, run_one, run_suite, table_markdown, NavBenchArgs, PolicyModel};
 use dpoom::app::episode::{EpisodeParams, Outcome};
 use dpoom::config::Config;
 use dpoom::hw::sim::simulator::Scenario;
@@ -25,6 +25,7 @@ fn args(suite: &str, episodes: usize) -> NavBenchArgs {
         json: false,
         holonomic: false,
         perception: "depth".into(),
+        all: false,
     }
 }
 
@@ -129,4 +130,44 @@ fn crowdnav_circle_holonomic_perfect_is_deterministic() {
     s.perception = "depth".into();
     let (rs, _) = run_suite(&small_camera(), &s).unwrap();
     assert_eq!(rs.episodes, 2);
+}
+
+/// `bench nav --all`'s table: every policy on every suite it can run, CrowdNav suites only for
+/// the policies CrowdNav's environment has, a missing model an entry with its reason (the rest
+/// of the table still runs), and the files of each run in its own folder.
+#[test]
+fn the_table_runs_every_combination_and_reports_what_could_not_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = args("paper-dynamic", 1);
+    a.out = Some(dir.path().to_path_buf());
+    let mut cfg = small_camera();
+    cfg.il.model = dir.path().join("no-such-il.safetensors");
+    let entries = run_all(&cfg, &a, &["rb", "il"], &["paper-dynamic", "crowdnav-circle"]).unwrap();
+    let cells: Vec<(String, String, bool)> = entries
+        .iter()
+        .map(|e| (e.policy.clone(), e.suite.clone(), e.report.is_some()))
+        .collect();
+    assert_eq!(
+        cells,
+        vec![
+            ("rb".into(), "paper-dynamic".into(), true),
+            ("il".into(), "paper-dynamic".into(), false),
+        ],
+        "rb and il do not run in CrowdNav's environment"
+    );
+    assert!(
+        entries[1].error.as_deref().unwrap().contains("no-such-il"),
+        "{:?}",
+        entries[1].error
+    );
+    let md = table_markdown(&entries);
+    assert!(
+        md.contains("| rb | paper-dynamic | 1 |") && md.contains("not run"),
+        "{md}"
+    );
+    assert!(dir.path().join("rb-paper-dynamic/paper-dynamic-rb.json").exists());
+    // The CrowdNav suite runs ORCA holonomic with perfect perception, as CrowdNav's table.
+    let entries = run_all(&cfg, &a, &["orca"], &["crowdnav-circle"]).unwrap();
+    let r = entries[0].report.as_ref().unwrap();
+    assert_eq!((r.suite.as_str(), r.episodes), ("crowdnav-circle", 1));
 }

@@ -53,6 +53,7 @@ fn bench_args(policy: &str, model: &Path, suite: &str, episodes: usize) -> NavBe
         json: false,
         holonomic: true,
         perception: "perfect".into(),
+        all: false,
     }
 }
 

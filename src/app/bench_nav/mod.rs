@@ -78,6 +78,109 @@ pub struct NavBenchArgs {
     /// field of view) or `perfect` (every human's true state, 360 degrees).
     #[arg(long, default_value = "depth")]
     pub perception: String,
+    /// Table III: every policy on every suite it can run (`--policy` and `--suite` ignored;
+    /// the CrowdNav suites with CrowdNav's holonomic robot and perfect perception), as one
+    /// markdown table or a JSON array; `--out` gets each run's files in `POLICY-SUITE/`.
+    #[arg(long)]
+    pub all: bool,
+}
+
+/// The policies of Table III, in table order.
+pub const TABLE_POLICIES: [&str; 5] = ["rb", "il", "orca", "cadrl", "sarl"];
+/// The policies CrowdNav's environment runs.
+pub const CROWDNAV_POLICIES: [&str; 3] = ["orca", "cadrl", "sarl"];
+
+/// One cell of Table III: a report, or why the combination could not run.
+#[derive(Debug, Clone, Serialize)]
+pub struct TableEntry {
+    pub policy: String,
+    pub suite: String,
+    pub report: Option<NavBenchReport>,
+    pub error: Option<String>,
+}
+
+/// Runs each of `policies` on each of `suites` it can run; a policy whose model cannot be
+/// loaded gets an error entry instead of stopping the table. `dpoom bench nav --all` passes
+/// [`TABLE_POLICIES`] and every suite.
+pub fn run_all(
+    cfg: &Config,
+    args: &NavBenchArgs,
+    policies: &[&str],
+    suites: &[&str],
+) -> anyhow::Result<Vec<TableEntry>> {
+    let mut out = Vec::new();
+    for suite in suites {
+        let is_crowdnav = crowdnav::Layout::from_suite(suite).is_some();
+        for &policy in policies {
+            if is_crowdnav && !CROWDNAV_POLICIES.contains(&policy) {
+                continue;
+            }
+            let one = NavBenchArgs {
+                policy: policy.into(),
+                suite: (*suite).into(),
+                model: None,
+                all: false,
+                holonomic: is_crowdnav,
+                perception: if is_crowdnav { "perfect" } else { "depth" }.into(),
+                out: args.out.as_ref().map(|d| d.join(format!("{policy}-{suite}"))),
+                ..args.clone()
+            };
+            eprintln!("bench nav --all: {policy} on {suite}");
+            let entry = match run_suite(cfg, &one) {
+                Ok((report, results)) => {
+                    if let Some(dir) = &one.out {
+                        write_outputs(dir, &report, &results)?;
+                    }
+                    TableEntry {
+                        policy: policy.into(),
+                        suite: (*suite).into(),
+                        report: Some(report),
+                        error: None,
+                    }
+                }
+                Err(e) => TableEntry {
+                    policy: policy.into(),
+                    suite: (*suite).into(),
+                    report: None,
+                    error: Some(format!("{e:#}")),
+                },
+            };
+            out.push(entry);
+        }
+    }
+    Ok(out)
+}
+
+/// Table III as markdown: one row per policy and suite.
+pub fn table_markdown(entries: &[TableEntry]) -> String {
+    let mut s = String::from(
+        "| policy | suite | episodes | success | collision | timeout | mean time (s) | decision Hz | median compute (us) |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for e in entries {
+        match &e.report {
+            Some(r) => {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {:.0} |",
+                    r.policy,
+                    r.suite,
+                    r.episodes,
+                    r.success_rate,
+                    r.collision_rate,
+                    r.timeout_rate,
+                    r.mean_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "-".into()),
+                    r.decision_hz,
+                    r.median_compute_us
+                );
+            }
+            None => {
+                let why = e.error.as_deref().unwrap_or("").replace('|', "/");
+                let _ = writeln!(s, "| {} | {} | not run: {why} | | | | | | |", e.policy, e.suite);
+            }
+        }
+    }
+    s
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -315,6 +418,20 @@ fn aggregate(args: &NavBenchArgs, results: &[(Episode, EpisodeResult)]) -> NavBe
 }
 
 pub fn run(args: &NavBenchArgs, cfg: &Config) -> anyhow::Result<()> {
+    if args.all {
+        let suites: Vec<&str> = suites::SUITES
+            .iter()
+            .chain(&crowdnav::CROWDNAV_SUITES)
+            .copied()
+            .collect();
+        let entries = run_all(cfg, args, &TABLE_POLICIES, &suites)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&entries)?);
+        } else {
+            print!("{}", table_markdown(&entries));
+        }
+        return Ok(());
+    }
     let (report, results) = run_suite(cfg, args)?;
     if let Some(dir) = &args.out {
         write_outputs(dir, &report, &results)?;
