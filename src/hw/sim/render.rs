@@ -391,10 +391,10 @@ pub struct DepthRenderer {
     /// One row's neighbourhood mask (scratch of the noise pass): bit 0 stereo shadow, bit 1
     /// depth discontinuity.
     row_mask: Vec<u32>,
-    /// Row scratch of the noise pass: the low 32 random bits per pixel.
+    /// Row scratch of the noise pass: the 32 random bits per pixel.
     row_bits: Vec<u32>,
-    /// Row scratch of the noise pass: Gaussian samples, and the shadow's `xr` and suffix minima.
-    row_f32: [Vec<f32>; 3],
+    /// Row scratch of the noise pass: the shadow's `xr` and suffix minima.
+    row_f32: [Vec<f32>; 2],
     gauss: GaussTable,
     wall_cache: Option<(u64, Vec<WallRect>)>,
 }
@@ -1053,6 +1053,7 @@ impl DepthRenderer {
         let g = self.frame_geom(world, people, world_from_base);
         let data = out.data_m_mut();
         let px = PixelNoise::new(&self.noise);
+        let key = PixelKey::new(frame_seed);
         for &i in pixels {
             let i = i as usize;
             if i >= w * h {
@@ -1060,7 +1061,7 @@ impl DepthRenderer {
             }
             let z = self.cast_pixel(&g, i % w, i / w);
             data[i] = if z > 0.0 {
-                px.apply(z, pixel_hash(frame_seed, i as u64), &self.gauss)
+                px.apply(z, key.bits(i as u32), &self.gauss)
             } else {
                 0.0
             };
@@ -1071,11 +1072,37 @@ impl DepthRenderer {
     ///
     /// Per row: the neighbourhood effects first, as a per-pixel mask (the occlusion shadow is a
     /// running minimum from the right; the discontinuity test reads the rows above and below),
-    /// then one pass that draws each pixel's random bits and applies the per-pixel model. Every
-    /// random choice of a pixel comes from one counter-based hash of (frame seed, pixel index),
-    /// so the result does not depend on the order pixels are visited in and costs a few integer
-    /// operations instead of a stream generator's state updates.
+    /// then the pixels' random bits, their Gaussian samples and one pass that applies the
+    /// per-pixel model. Every random choice of a pixel comes from one counter-based hash of
+    /// (frame seed, pixel index) ([`PixelKey::bits`]), so the result does not depend on the order
+    /// pixels are visited in, and the hash of a whole row vectorises.
+    ///
+    /// On an x86-64 CPU with AVX2 the same code runs compiled for AVX2 (chosen at run time):
+    /// twice the vector width and native 32-bit multiplies for the hash. The image is the same
+    /// bit for bit either way: every step is an exactly rounded IEEE operation or integer
+    /// arithmetic, and Rust never fuses a multiply and an add on its own.
     fn apply_noise(&mut self, frame_seed: u64, out: &mut DepthImage) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above; that is the only requirement
+            // of a `#[target_feature(enable = "avx2")]` function.
+            unsafe { self.apply_noise_avx2(frame_seed, out) };
+            return;
+        }
+        self.apply_noise_body(frame_seed, out);
+    }
+
+    /// [`Self::apply_noise`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn apply_noise_avx2(&mut self, frame_seed: u64, out: &mut DepthImage) {
+        self.apply_noise_body(frame_seed, out);
+    }
+
+    /// The noise pass; inlined into each instruction-set variant of [`Self::apply_noise`]
+    /// together with everything it calls.
+    #[inline(always)]
+    fn apply_noise_body(&mut self, frame_seed: u64, out: &mut DepthImage) {
         let n = &self.noise;
         let (w, h) = (self.cols.len(), self.rows_b.len());
         let clean = &self.clean;
@@ -1095,18 +1122,20 @@ impl DepthRenderer {
         let inv = &self.inv;
         let fb = (self.intr.fx * n.stereo_baseline_m) as f32;
         let thr = n.edge_threshold_rel as f32;
-        let edge_thr = prob_threshold(n.edge_dropout);
+        // A pixel on a discontinuity is dropped by the edge test or the random dropout, two
+        // independent events: one draw against the probability of either gives the same law
+        // with half the random bits.
+        let edge_thr = prob_threshold(1.0 - (1.0 - n.edge_dropout) * (1.0 - n.dropout_prob));
         let px = PixelNoise::new(n);
         let gauss = &self.gauss;
         // Without noise and random dropout no pixel reads its random bits (edge dropout is
         // off too, or `edge_thr` would be read), so they need not be drawn.
         let random = px.sigma > 0.0 || px.drop_thr > 0 || edges;
+        let key = PixelKey::new(frame_seed);
         let mask = &mut self.row_mask;
         mask.clear();
         mask.resize(w, 0);
-        let [gauss_row, xr, suffix] = &mut self.row_f32;
-        gauss_row.clear();
-        gauss_row.resize(w, 0.0);
+        let [xr, suffix] = &mut self.row_f32;
         let bits_row = &mut self.row_bits;
         bits_row.clear();
         bits_row.resize(w, 0);
@@ -1119,64 +1148,34 @@ impl DepthRenderer {
             }
             if edges {
                 // Discontinuities: the second difference of inverse depth to both neighbours
-                // along the row or the column, where those neighbours exist and have returns.
-                if w >= 3 {
-                    let mid = &mut mask[1..w - 1];
-                    for (((m, &l), &c), &r) in mid.iter_mut().zip(&irow[..w - 2]).zip(&irow[1..w - 1]).zip(&irow[2..]) {
-                        *m |= u32::from(inverse_depth_jump(l, r, c, thr)) << 1;
-                    }
+                // along the row or the column, where those neighbours exist and have returns,
+                // in one pass. The first and last rows compare with themselves instead of rows
+                // that do not exist: three equal values have a second difference of exactly 0,
+                // never a discontinuity, and the loop stays branch-free.
+                let (up, down) = if v > 0 && v + 1 < h {
+                    (&inv[row - w..row], &inv[row + w..row + 2 * w])
+                } else {
+                    (irow, irow)
+                };
+                let mask = &mut mask[..w];
+                let vertical = |u: usize| inverse_depth_jump(up[u], down[u], irow[u], thr);
+                for u in 1..w.saturating_sub(1) {
+                    let e = inverse_depth_jump(irow[u - 1], irow[u + 1], irow[u], thr) | vertical(u);
+                    mask[u] |= u32::from(e) << 1;
                 }
-                if v > 0 && v + 1 < h {
-                    let (up, down) = (&inv[row - w..row], &inv[row + w..row + 2 * w]);
-                    for (((m, &a), &c), &b) in mask.iter_mut().zip(up).zip(irow).zip(down) {
-                        *m |= u32::from(inverse_depth_jump(a, b, c, thr)) << 1;
-                    }
-                }
+                mask[0] |= u32::from(vertical(0)) << 1;
+                mask[w - 1] |= u32::from(vertical(w - 1)) << 1;
             }
-            // Written without data-dependent branches: a random 50% edge test and the shadow's
-            // hidden/visible pattern are unpredictable. The hash counter advances by the
-            // SplitMix64 increment per pixel, exactly `pixel_hash(frame_seed, row + u)`.
             let out = &mut data[row..row + w];
-            let ctr = pixel_counter(frame_seed, row as u64);
             if random {
-                noise_row::<true>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
+                // `row` < w·h, which the pixel hash's u32 counter covers (see `PixelKey`)
+                key.row_bits(row as u32, bits_row);
             } else {
-                noise_row::<false>(zrow, mask, ctr, edge_thr, &px, gauss, gauss_row, bits_row, out);
+                bits_row.fill(0);
             }
+            px.finish_row(zrow, mask, bits_row, edge_thr, gauss, out);
         }
     }
-}
-
-/// The per-pixel pass of one row, in two loops so that most of it vectorises: first each
-/// pixel's random bits (when `RANDOM`; all zero otherwise, for a model that reads none): the
-/// Gaussian sample into `gauss_row` (a table lookup, scalar) and the low 32 bits (the dropout
-/// decisions) into `bits_row`; then [`PixelNoise::finish_row`]. `ctr` is the row's first
-/// SplitMix64 state; it advances by the increment per pixel, giving exactly
-/// `pixel_hash(frame_seed, row + u)`. Equals [`PixelNoise::apply`] per pixel.
-#[allow(clippy::too_many_arguments)] // one row's buffers and the frame's constants
-#[inline(always)]
-fn noise_row<const RANDOM: bool>(
-    zrow: &[f32],
-    mask: &[u32],
-    mut ctr: u64,
-    edge_thr: u64,
-    px: &PixelNoise,
-    gauss: &GaussTable,
-    gauss_row: &mut [f32],
-    bits_row: &mut [u32],
-    out: &mut [f32],
-) {
-    if RANDOM {
-        for (b, g) in bits_row.iter_mut().zip(gauss_row.iter_mut()) {
-            let hsh = splitmix_mix(ctr);
-            ctr = ctr.wrapping_add(SPLITMIX_GAMMA);
-            *b = hsh as u32;
-            *g = gauss.sample(hsh);
-        }
-    } else {
-        bits_row.fill(0);
-    }
-    px.finish_row(zrow, gauss_row, mask, bits_row, edge_thr, out);
 }
 
 /// Sets bit 0 of `mask` for the pixels of one row in the stereo occlusion shadow: the right
@@ -1189,31 +1188,36 @@ fn noise_row<const RANDOM: bool>(
 /// each quarter then takes the minimum of the quarters to its right into account. The result
 /// equals the plain right-to-left scan: `min` is exact and order-free, and no NaN can occur
 /// (`xr` is finite or +inf). `xr` and `suffix` are scratch.
+#[inline(always)]
 fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &mut Vec<f32>, mask: &mut [u32]) {
     let w = zrow.len();
     let quarter = w.div_ceil(4);
-    xr.clear();
-    xr.extend(zrow.iter().zip(irow).enumerate().map(
-        |(u, (&z, &i))| {
-            if z > 0.0 {
-                u as f32 - fb * i
-            } else {
-                f32::INFINITY
-            }
-        },
-    ));
     // pixels past the row's end never take part
+    xr.clear();
     xr.resize(4 * quarter, f32::INFINITY);
+    // Zipped with a bounded i32 range this loop vectorises (with a usize counter or an
+    // unbounded range it does not: no vector conversion from 64-bit integers in SSE2); `u` as
+    // i32 gives the same f32 as the usize for any row shorter than 2^24 pixels.
+    let cols = 0..i32::try_from(w).unwrap_or(i32::MAX);
+    for ((x, (&z, &i)), u) in xr.iter_mut().zip(zrow.iter().zip(irow)).zip(cols) {
+        let x_right = u as f32 - fb * i;
+        *x = if z > 0.0 { x_right } else { f32::INFINITY };
+    }
     suffix.clear();
     suffix.resize(4 * quarter, f32::INFINITY);
     let min = |a: f32, b: f32| if a < b { a } else { b };
     let mut m = [f32::INFINITY; 4];
-    for k in (0..quarter).rev() {
-        for (c, mc) in m.iter_mut().enumerate() {
-            let u = c * quarter + k;
-            suffix[u] = *mc;
-            *mc = min(*mc, xr[u]);
-        }
+    // the four quarters as separate slices of equal length, walked together from the right by
+    // iterators (no bounds checks in the serial chain)
+    let (x01, x23) = xr.split_at(2 * quarter);
+    let ((x0, x1), (x2, x3)) = (x01.split_at(quarter), x23.split_at(quarter));
+    let (s01, s23) = suffix.split_at_mut(2 * quarter);
+    let ((s0, s1), (s2, s3)) = (s01.split_at_mut(quarter), s23.split_at_mut(quarter));
+    let xs = x0.iter().zip(x1).zip(x2.iter().zip(x3));
+    let ss = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut().zip(s3.iter_mut()));
+    for (((s0, s1), (s2, s3)), ((&x0, &x1), (&x2, &x3))) in ss.zip(xs).rev() {
+        (*s0, *s1, *s2, *s3) = (m[0], m[1], m[2], m[3]);
+        m = [min(m[0], x0), min(m[1], x1), min(m[2], x2), min(m[3], x3)];
     }
     let mut carry = f32::INFINITY;
     for c in (0..4).rev() {
@@ -1231,7 +1235,7 @@ fn shadow_mask(zrow: &[f32], irow: &[f32], fb: f32, xr: &mut Vec<f32>, suffix: &
 
 /// True when the pixel with inverse depth `c` sits on a depth discontinuity between neighbours
 /// `a` and `b` (both with returns): the second difference exceeds `thr` of its inverse depth.
-#[inline]
+#[inline(always)]
 fn inverse_depth_jump(a: f32, b: f32, c: f32, thr: f32) -> bool {
     (a > 0.0) & (b > 0.0) & ((a - 2.0 * c + b).abs() > thr * c)
 }
@@ -1368,59 +1372,83 @@ impl PixelNoise {
         }
     }
 
-    /// Random dropout from the pixel's random bits (16..32).
-    #[inline]
-    fn dropped(&self, hsh: u64) -> bool {
-        ((hsh >> 16) & 0xFFFF) < self.drop_thr
-    }
-
-    /// [`Self::apply`] for a row, with each pixel's Gaussian sample in `gauss_row`, the low 32
-    /// of its random bits in `bits`, and its neighbourhood flags in `mask` (bit 0 shadow, bit 1
-    /// discontinuity, dropped with 16 random bits against `edge_thr`); rejected and empty
-    /// pixels get 0. Separate loops per stage, without data-dependent branches, so that each
+    /// [`Self::apply`] for a row, with the pixels' random bits in `bits` and their neighbourhood
+    /// flags in `mask` (bit 0 shadow: always rejected; bit 1 discontinuity: rejected against
+    /// `edge_thr`, the probability of an edge or a random dropout, instead of the dropout
+    /// threshold). Rejected and empty pixels get 0. The Gaussian samples (table lookups, which
+    /// do not vectorise) go into `out` first; the rest is one loop without data-dependent
+    /// branches (a random 50% edge test and the shadow's pattern are unpredictable), which
     /// vectorises.
-    fn finish_row(&self, zrow: &[f32], gauss_row: &[f32], mask: &[u32], bits: &[u32], edge_thr: u64, out: &mut [f32]) {
-        if self.sigma > 0.0 {
-            for (o, (&z, &g)) in out.iter_mut().zip(zrow.iter().zip(gauss_row)) {
-                *o = z + self.sigma * z * z * g;
-            }
-        } else {
-            out.copy_from_slice(zrow);
-        }
-        if self.q > 0.0 {
-            if self.max_r * self.inv_q < TWO_POW_21 {
-                for o in out.iter_mut() {
-                    *o = quantize_fast(*o, self.inv_q, self.q);
-                }
-            } else {
-                for o in out.iter_mut() {
-                    *o = ((*o * self.inv_q + 0.5) as u32) as f32 * self.q;
-                }
+    #[inline(always)]
+    fn finish_row(&self, zrow: &[f32], mask: &[u32], bits: &[u32], edge_thr: u64, gauss: &GaussTable, out: &mut [f32]) {
+        let noisy = self.sigma > 0.0;
+        if noisy {
+            for (o, &b) in out.iter_mut().zip(bits) {
+                *o = gauss.sample_u32(b);
             }
         }
         // thresholds of 16-bit fields, at most 65536: compared as i32, which vectorises
         let (edge_thr, drop_thr) = (edge_thr.min(1 << 16) as i32, self.drop_thr.min(1 << 16) as i32);
+        let (q, inv_q) = (self.q, self.inv_q);
+        // one instance per stage combination, so that no per-pixel branch on the model remains
+        match (noisy, self.q > 0.0, self.max_r * inv_q < TWO_POW_21) {
+            (true, true, true) => self.finish_loop::<true>(zrow, mask, bits, edge_thr, drop_thr, out, |x| {
+                quantize_fast(x, inv_q, q)
+            }),
+            (true, true, false) => self.finish_loop::<true>(zrow, mask, bits, edge_thr, drop_thr, out, |x| {
+                ((x * inv_q + 0.5) as u32) as f32 * q
+            }),
+            (true, false, _) => self.finish_loop::<true>(zrow, mask, bits, edge_thr, drop_thr, out, |x| x),
+            (false, true, true) => self.finish_loop::<false>(zrow, mask, bits, edge_thr, drop_thr, out, |x| {
+                quantize_fast(x, inv_q, q)
+            }),
+            (false, true, false) => self.finish_loop::<false>(zrow, mask, bits, edge_thr, drop_thr, out, |x| {
+                ((x * inv_q + 0.5) as u32) as f32 * q
+            }),
+            (false, false, _) => self.finish_loop::<false>(zrow, mask, bits, edge_thr, drop_thr, out, |x| x),
+        }
+    }
+
+    /// The branch-free part of [`Self::finish_row`]: with `NOISY`, `out` holds the Gaussian
+    /// samples on entry.
+    #[allow(clippy::too_many_arguments)] // one row's buffers and the frame's constants
+    #[inline(always)]
+    fn finish_loop<const NOISY: bool>(
+        &self,
+        zrow: &[f32],
+        mask: &[u32],
+        bits: &[u32],
+        edge_thr: i32,
+        drop_thr: i32,
+        out: &mut [f32],
+        quantize: impl Fn(f32) -> f32,
+    ) {
         for ((o, &z), (&m, &b)) in out.iter_mut().zip(zrow).zip(mask.iter().zip(bits)) {
-            let edge = ((m & 2) != 0) & (((b & 0xFFFF) as i32) < edge_thr);
-            let dropped = ((b >> 16) as i32) < drop_thr;
-            let kept = ((m & 1) == 0) & !edge & !dropped & (z > 0.0) & (*o >= self.min_r) & (*o <= self.max_r);
-            *o = if kept { *o } else { 0.0 };
+            // the same expression as `apply`, for the same bits
+            let zm = if NOISY { z + self.sigma * z * z * *o } else { z };
+            let zm = quantize(zm);
+            let thr = if (m & 2) != 0 { edge_thr } else { drop_thr };
+            let drawn = ((b & 0xFFFF) as i32) >= thr;
+            let kept = ((m & 1) == 0) & drawn & (z > 0.0) & (zm >= self.min_r) & (zm <= self.max_r);
+            *o = if kept { zm } else { 0.0 };
         }
     }
 
     /// Noise, quantisation, random dropout and range limits for clean depth `z` > 0 with the
-    /// pixel's random bits `hsh` (bits 0..16 are the edge test's, 16..32 dropout, 32..64 noise).
+    /// pixel's random bits `bits` (the top 16 choose the Gaussian sample, the low 16 decide
+    /// the dropout).
     #[inline]
-    fn apply(&self, z: f32, hsh: u64, gauss: &GaussTable) -> f32 {
+    fn apply(&self, z: f32, bits: u32, gauss: &GaussTable) -> f32 {
         let mut zm = z;
         if self.sigma > 0.0 {
-            zm += self.sigma * z * z * gauss.sample(hsh);
+            zm = z + self.sigma * z * z * gauss.sample_u32(bits);
         }
         if self.q > 0.0 {
             // zm > 0 here or it is rejected below; `as u32` saturates
             zm = ((zm * self.inv_q + 0.5) as u32) as f32 * self.q;
         }
-        let kept = !self.dropped(hsh) & (zm >= self.min_r) & (zm <= self.max_r);
+        let drawn = ((bits & 0xFFFF) as i32) >= self.drop_thr.min(1 << 16) as i32;
+        let kept = drawn & (zm >= self.min_r) & (zm <= self.max_r);
         if kept {
             zm
         } else {
@@ -1457,17 +1485,10 @@ fn prob_threshold(p: f64) -> u64 {
 /// The SplitMix64 counter increment (the golden ratio in 64 bits).
 const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
-/// SplitMix64 at counter `i` of stream `seed`: independent 64 random bits per pixel.
+/// SplitMix64 at counter `i` of stream `seed`: 64 random bits (the frame keys of [`PixelKey`]).
 #[inline]
 fn pixel_hash(seed: u64, i: u64) -> u64 {
-    splitmix_mix(pixel_counter(seed, i))
-}
-
-/// The SplitMix64 state for counter `i` of stream `seed`; the state for `i + 1` is this plus
-/// [`SPLITMIX_GAMMA`].
-#[inline]
-fn pixel_counter(seed: u64, i: u64) -> u64 {
-    seed.wrapping_add(i.wrapping_add(1).wrapping_mul(SPLITMIX_GAMMA))
+    splitmix_mix(seed.wrapping_add(i.wrapping_add(1).wrapping_mul(SPLITMIX_GAMMA)))
 }
 
 /// SplitMix64's output function.
@@ -1478,37 +1499,92 @@ fn splitmix_mix(mut x: u64) -> u64 {
     x ^ (x >> 31)
 }
 
-/// Standard normal samples by table lookup: the inverse normal CDF at 4097 evenly spaced
-/// probabilities, linearly interpolated with 20 more random bits. The tails are cut at about
-/// ±3.7 sigma (probability 1e-4), which a depth sensor's noise never shows anyway; the variance
-/// is within 0.3% of 1.
+/// A frame's keys for the per-pixel random bits: 32 independent-looking bits per pixel index,
+/// a pure function of (frame seed, index).
+///
+/// The hash is C. Wellons' two-round "lowbias32" integer mixer (hash-prospector constants
+/// `16 21f0aaad 15 735a2d97 15`) applied to a Weyl sequence `k1 + i·⌊2^32/φ⌋`, with the second
+/// key xored in between the rounds, so that frames of different seeds are neither shifted nor
+/// relabelled copies of each other's noise. Unlike SplitMix64 (two 64-bit multiplies per
+/// pixel, which SSE2 cannot do in vector registers) it is 32-bit arithmetic, so a row of
+/// hashes vectorises. Each step is a bijection of u32, so the pixels of one frame never share
+/// their bits. Counters are u32: images up to 2^32 pixels.
+#[derive(Debug, Clone, Copy)]
+struct PixelKey {
+    k1: u32,
+    k2: u32,
+}
+
+impl PixelKey {
+    const WEYL: u32 = 0x9E37_79B9;
+
+    fn new(frame_seed: u64) -> Self {
+        let h = pixel_hash(frame_seed, 0);
+        Self {
+            k1: h as u32,
+            k2: (h >> 32) as u32,
+        }
+    }
+
+    /// The random bits of pixel `i`.
+    #[inline(always)]
+    fn bits(self, i: u32) -> u32 {
+        let mut x = self.k1.wrapping_add(i.wrapping_mul(Self::WEYL));
+        x ^= x >> 16;
+        x = x.wrapping_mul(0x21F0_AAAD);
+        x ^= self.k2;
+        x ^= x >> 15;
+        x = x.wrapping_mul(0x735A_2D97);
+        x ^ (x >> 15)
+    }
+
+    /// The bits of pixels `first, first + 1, ...` into `out` (a vectorised loop).
+    #[inline(always)]
+    fn row_bits(self, first: u32, out: &mut [u32]) {
+        for (b, i) in out.iter_mut().zip(first..) {
+            *b = self.bits(i);
+        }
+    }
+}
+
+/// Standard normal samples by table lookup: the inverse normal CDF at the centres of 2^13
+/// equally likely cells, scaled to exactly unit variance (the mean is exactly 0 by symmetry).
+/// A sample is one cell chosen by 13 random bits, so it is a 8192-level discrete version of
+/// the normal, cut at ±3.84 sigma (probability 1.2e-4, which a depth sensor's noise never
+/// shows anyway); its steps near the mean are 3e-4 sigma, far below the 1 mm output
+/// quantisation at any range the camera reports.
 #[derive(Debug, Clone)]
 struct GaussTable {
-    /// (value, slope to the next value) per cell.
-    cells: Vec<(f32, f32)>,
+    values: Box<[f32; 1 << GaussTable::BITS]>,
 }
 
 impl GaussTable {
-    const BITS: u32 = 12;
+    const BITS: u32 = 13;
 
     fn new() -> Self {
         let n = 1usize << Self::BITS;
-        let q: Vec<f64> = (0..=n)
-            .map(|j| inverse_normal_cdf((j as f64 + 0.5) / (n as f64 + 1.0)))
+        let q: Vec<f64> = (0..n)
+            .map(|j| inverse_normal_cdf((j as f64 + 0.5) / n as f64))
             .collect();
-        let cells = (0..n).map(|j| (q[j] as f32, (q[j + 1] - q[j]) as f32)).collect();
-        Self { cells }
+        let var = q.iter().map(|x| x * x).sum::<f64>() / n as f64;
+        let scale = 1.0 / var.sqrt();
+        let mut values = Box::new([0.0f32; 1 << Self::BITS]);
+        for (v, x) in values.iter_mut().zip(&q) {
+            *v = (x * scale) as f32;
+        }
+        Self { values }
     }
 
-    /// Uses bits 32..64 of `hsh` (the low 32 are left for dropout decisions).
-    #[inline]
+    /// A sample chosen by the top bits of `hsh`.
+    #[inline(always)]
     fn sample(&self, hsh: u64) -> f32 {
-        let k = (hsh >> (64 - Self::BITS)) as usize;
-        // u32 -> f32 is one instruction where u64 -> f32 is not; the value is exact either way
-        let frac =
-            (((hsh >> 32) as u32) & ((1 << (32 - Self::BITS)) - 1)) as f32 * (1.0 / (1u64 << (32 - Self::BITS)) as f32);
-        let (a, slope) = self.cells[k];
-        a + slope * frac
+        self.values[(hsh >> (64 - Self::BITS)) as usize]
+    }
+
+    /// A sample chosen by the top bits of a pixel's random bits ([`PixelKey::bits`]).
+    #[inline(always)]
+    fn sample_u32(&self, bits: u32) -> f32 {
+        self.sample(u64::from(bits) << 32)
     }
 }
 
@@ -2080,6 +2156,215 @@ mod tests {
             }
         }
         assert!(compared > 50_000, "{compared} valid pixels");
+    }
+
+    /// Pearson correlation of paired samples.
+    fn correlation(pairs: &[(f64, f64)]) -> f64 {
+        let n = pairs.len() as f64;
+        let (ma, mb) = (
+            pairs.iter().map(|p| p.0).sum::<f64>() / n,
+            pairs.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+        for &(a, b) in pairs {
+            sab += (a - ma) * (b - mb);
+            saa += (a - ma) * (a - ma);
+            sbb += (b - mb) * (b - mb);
+        }
+        sab / (saa * sbb).sqrt()
+    }
+
+    /// The noise a frame shows is the model's: on a wall facing the camera at 1, 3 and 6 m, the
+    /// depth error of every kept pixel divided by the model's sigma (`sigma_at_1m_m · z²`) has
+    /// mean 0 and standard deviation 1; errors of neighbouring pixels (along the row and the
+    /// column) and of the same pixel in frames of different seeds are uncorrelated; pixels are
+    /// dropped at `dropout_prob`. Quantisation is off so that the Gaussian is seen directly.
+    #[test]
+    fn noise_statistics_match_the_model() {
+        let intr = d435();
+        let m = mount(0.0);
+        let model = DepthNoise {
+            quantization_m: 0.0,
+            stereo_baseline_m: 0.0,
+            ..DepthNoise::d435(&intr, 0.2, 10.0)
+        };
+        let sigma = model.sigma_at_1m_m;
+        for wall_x in [1.0, 3.0, 6.0] {
+            let mut w = World::empty("wall");
+            w.boxes.push(BoxObstacle {
+                center_x_m: wall_x + 0.1,
+                center_y_m: 0.0,
+                yaw_rad: 0.0,
+                size_x_m: 0.2,
+                size_y_m: 40.0,
+                height_m: 20.0,
+                base_z_m: 0.0,
+            });
+            let mut r = DepthRenderer::new(intr, m, model.clone());
+            let mut clean_r = DepthRenderer::new(intr, m, DepthNoise::none(0.2, 10.0));
+            let mut clean = DepthImage::new_invalid(1, 1);
+            clean_r.render(&w, &[], Pose2::IDENTITY, &mut ChaCha8Rng::seed_from_u64(0), &mut clean);
+            // the wall fills the rows above the horizon (below it the floor comes first)
+            let rows = 0..(intr.cy as usize - 2);
+            let mut standardised = |seed: u64| {
+                let mut img = DepthImage::new_invalid(1, 1);
+                r.render(&w, &[], Pose2::IDENTITY, &mut ChaCha8Rng::seed_from_u64(seed), &mut img);
+                let mut e = vec![f64::NAN; intr.width * intr.height];
+                let (mut wall, mut dropped) = (0usize, 0usize);
+                for v in rows.clone() {
+                    for u in 0..intr.width {
+                        let i = v * intr.width + u;
+                        let zc = clean.data_m()[i] as f64;
+                        assert!((zc - wall_x).abs() < 0.2, "pixel {u},{v} clean {zc}: not the wall");
+                        wall += 1;
+                        match img.data_m()[i] as f64 {
+                            0.0 => dropped += 1,
+                            z => e[i] = (z - zc) / (sigma * zc * zc),
+                        }
+                    }
+                }
+                (e, wall, dropped)
+            };
+            let (a, wall, dropped_a) = standardised(1);
+            let (b, _, dropped_b) = standardised(2);
+            let kept: Vec<f64> = a.iter().chain(&b).copied().filter(|x| x.is_finite()).collect();
+            let n = kept.len() as f64;
+            let mean = kept.iter().sum::<f64>() / n;
+            let sd = (kept.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n).sqrt();
+            // about 380k samples: standard errors 0.0016 (mean) and 0.0012 (sd)
+            assert!(mean.abs() < 0.01, "wall at {wall_x} m: mean error {mean} sigma");
+            assert!((sd - 1.0).abs() < 0.01, "wall at {wall_x} m: error sd {sd} sigma");
+            let pairs = |di: usize, other: &[f64]| -> Vec<(f64, f64)> {
+                (0..a.len() - di)
+                    .filter(|&i| a[i].is_finite() && other[i + di].is_finite())
+                    .map(|i| (a[i], other[i + di]))
+                    .collect()
+            };
+            for (what, di, other) in [("row", 1, &a), ("column", intr.width, &a), ("seeds", 0, &b)] {
+                let p = pairs(di, other);
+                let c = correlation(&p);
+                // 5 standard errors of a zero correlation
+                assert!(
+                    c.abs() < 5.0 / (p.len() as f64).sqrt(),
+                    "wall at {wall_x} m: {what} correlation {c}"
+                );
+            }
+            // random dropout: 2 x 190k pixels at p = 0.002, sd of the count about 27
+            let dropped = (dropped_a + dropped_b) as f64;
+            let expect = 2.0 * wall as f64 * model.dropout_prob;
+            assert!(
+                (dropped - expect).abs() < 5.0 * expect.sqrt(),
+                "wall at {wall_x} m: {dropped} dropped, {expect} expected"
+            );
+        }
+    }
+
+    /// Pixels on a depth discontinuity are dropped with the probability of an edge dropout or
+    /// a random dropout (one draw against the combined probability), here 1 - 0.5 · 0.998.
+    #[test]
+    fn discontinuity_pixels_drop_at_the_combined_rate() {
+        let intr = d435();
+        let mut w = World::empty("edges");
+        // a row of thin pillars in front of a wall: many vertical depth edges
+        for k in 0..15 {
+            w.boxes.push(BoxObstacle {
+                center_x_m: 1.5,
+                center_y_m: -1.4 + 0.2 * k as f64,
+                yaw_rad: 0.0,
+                size_x_m: 0.05,
+                size_y_m: 0.05,
+                height_m: 3.0,
+                base_z_m: 0.0,
+            });
+        }
+        w.boxes.push(BoxObstacle {
+            center_x_m: 4.1,
+            center_y_m: 0.0,
+            yaw_rad: 0.0,
+            size_x_m: 0.2,
+            size_y_m: 40.0,
+            height_m: 20.0,
+            base_z_m: 0.0,
+        });
+        let model = DepthNoise {
+            stereo_baseline_m: 0.0,
+            ..DepthNoise::d435(&intr, 0.2, 10.0)
+        };
+        let clean = render(
+            &w,
+            &[],
+            intr,
+            mount(0.0),
+            DepthNoise::none(0.2, 10.0),
+            Pose2::IDENTITY,
+            0,
+        );
+        let inv: Vec<f32> = clean
+            .data_m()
+            .iter()
+            .map(|&z| if z > 0.0 { 1.0 / z } else { 0.0 })
+            .collect();
+        let (wd, thr) = (intr.width, model.edge_threshold_rel as f32);
+        let (mut edge, mut edge_dropped) = (0usize, 0usize);
+        for seed in 1..=4 {
+            let img = render(&w, &[], intr, mount(0.0), model.clone(), Pose2::IDENTITY, seed);
+            for v in 1..intr.height - 1 {
+                for u in 1..wd - 1 {
+                    let i = v * wd + u;
+                    let on_edge = inverse_depth_jump(inv[i - 1], inv[i + 1], inv[i], thr)
+                        | inverse_depth_jump(inv[i - wd], inv[i + wd], inv[i], thr);
+                    if on_edge && clean.data_m()[i] > 0.0 {
+                        edge += 1;
+                        edge_dropped += usize::from(img.data_m()[i] == 0.0);
+                    }
+                }
+            }
+        }
+        let p = 1.0 - (1.0 - model.edge_dropout) * (1.0 - model.dropout_prob);
+        let frac = edge_dropped as f64 / edge as f64;
+        let se = (p * (1.0 - p) / edge as f64).sqrt();
+        assert!(edge > 5000, "only {edge} edge pixels");
+        assert!((frac - p).abs() < 5.0 * se, "edge pixels dropped {frac}, expected {p}");
+    }
+
+    /// The AVX2 build of the noise pass gives the baseline build's image bit for bit.
+    #[test]
+    fn noise_pass_is_the_same_with_and_without_avx2() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("skipped: this CPU has no AVX2, only the baseline noise pass runs");
+                return;
+            }
+            let intr = small();
+            let world = crate::hw::sim::procgen::furnished_room(3);
+            let people = [Cylinder {
+                x_m: 2.5,
+                y_m: 2.0,
+                radius_m: 0.25,
+                height_m: 1.7,
+            }];
+            let pose = Pose2::new(0.9, 2.5, 0.05);
+            for noise in [DepthNoise::d435(&intr, 0.2, 10.0), DepthNoise::none(0.2, 10.0)] {
+                let mut r = DepthRenderer::new(intr, mount(0.0), noise);
+                let mut dispatched = DepthImage::new_invalid(1, 1);
+                r.render(
+                    &world,
+                    &people,
+                    pose,
+                    &mut ChaCha8Rng::seed_from_u64(9),
+                    &mut dispatched,
+                );
+                let frame_seed: u64 = ChaCha8Rng::seed_from_u64(9).random();
+                let mut baseline = DepthImage::new_invalid(intr.width, intr.height);
+                r.apply_noise_body(frame_seed, &mut baseline);
+                let bits = |img: &DepthImage| img.data_m().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&dispatched), bits(&baseline));
+                assert!(dispatched.valid_fraction() > 0.5);
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        eprintln!("skipped: not x86-64, only the baseline noise pass exists");
     }
 
     /// The stereo shadow's four-chain scan marks exactly what the plain right-to-left running
