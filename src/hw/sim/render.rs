@@ -22,18 +22,28 @@
 //! near-to-far list and stops at the first candidate farther than the nearest hit so far.
 //! Intersections are analytic (oriented prisms with optionally sloped top/bottom, vertical
 //! cylinders, the floor plane); no geometry crate is involved. The noise pass works per row:
-//! the neighbourhood effects become a mask, then one scalar loop draws each pixel's random
-//! bits and Gaussian sample and one branch-free loop (vectorised) applies the rest.
+//! the neighbourhood effects become a mask, a vectorised loop hashes every pixel's random
+//! bits, a scalar loop looks up the Gaussian samples and one branch-free vectorised loop
+//! applies the rest. On x86-64 CPUs with AVX2 the noise pass runs compiled for AVX2 (chosen at
+//! run time, the same image bit for bit).
 //!
 //! Error model ([`DepthNoise`]), after Intel's D400 depth-RMS formula
 //! `rms ≈ z² · subpixel / (fx · baseline)`: Gaussian z-noise with sigma `sigma_at_1m_m · z²`;
 //! 1 mm quantisation (the z16 format); invalid (0) pixels beyond `max_range_m`, closer than
 //! `min_range_m`, at grazing incidence, in the stereo occlusion shadow (the band left of a near
 //! object that the right imager cannot see, `fx·B·(1/z_near − 1/z_far)` pixels wide), randomly at
-//! depth discontinuities, and at random. All randomness comes from one `u64` drawn from the
-//! caller's rng per frame, hashed with each pixel's index (SplitMix64) into that pixel's random
-//! bits, so a seed gives the same images bit for bit. The Gaussian comes from a 4096-cell table
-//! of the normal quantile function (tails cut at about ±3.7 sigma).
+//! depth discontinuities (one draw against the probability of an edge or a random dropout),
+//! and at random. All randomness comes from one `u64` drawn from the caller's rng per frame,
+//! which keys a 32-bit integer hash of each pixel's index into that pixel's 32 random bits
+//! (16 for the Gaussian, 16 for the dropout draw), so a seed gives the same images bit for
+//! bit. The Gaussian comes from a table of the normal quantile function at 8192 equally likely
+//! cells, scaled to unit variance (tails cut at ±3.84 sigma).
+//!
+//! Session 7 replaced SplitMix64 per pixel (scalar 64-bit multiplies) by that vectorisable
+//! hash, the interpolated 4096-cell table by the direct one and two independent 16-bit
+//! dropout draws on edges by one: the images for a seed changed, their statistics did not
+//! (tests measure the error's mean and sigma against the model at several ranges, the
+//! correlation of neighbours and of frames of different seeds, and the dropout rates).
 //!
 //! Departures from a real D435: no ceiling is modelled (rays above the walls return nothing),
 //! noise is independent per pixel (the real one is spatially correlated by the stereo matcher),
