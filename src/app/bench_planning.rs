@@ -124,16 +124,55 @@ pub fn corner_query(map: &PlanningMap) -> Option<(Cell, Cell)> {
     None
 }
 
-fn median_ms(repeats: usize, mut f: impl FnMut()) -> f64 {
-    let mut t: Vec<f64> = (0..repeats.max(1))
-        .map(|_| {
-            let t0 = Instant::now();
-            f();
-            t0.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
+/// Medians of repeated runs: wall-clock time, and the time the thread actually ran on a CPU
+/// (`None` where the OS does not say). On a loaded machine the wall time includes waiting
+/// for a core; the on-CPU time does not, so it is the steadier number to compare versions
+/// by (it still includes cache and memory contention).
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Timing {
+    wall_ms: f64,
+    cpu_ms: Option<f64>,
+}
+
+/// The calling thread's CPU time, seconds.
+fn thread_cpu_s() -> Option<f64> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec for the duration of the call.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_ms(repeats: usize, mut f: impl FnMut()) -> Timing {
+    let mut wall = Vec::new();
+    let mut cpu = Vec::new();
+    for _ in 0..repeats.max(1) {
+        let c0 = thread_cpu_s();
+        let t0 = Instant::now();
+        f();
+        wall.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(b)) = (c0, thread_cpu_s()) {
+            cpu.push((b - a) * 1e3);
+        }
+    }
+    let cpu_ms = (cpu.len() == wall.len()).then(|| median(cpu));
+    Timing {
+        wall_ms: median(wall),
+        cpu_ms,
+    }
+}
+
+fn median_ms(repeats: usize, f: impl FnMut()) -> f64 {
+    time_ms(repeats, f).wall_ms
+}
+
+/// " (on-CPU x ms)" when known.
+fn cpu_note(t: Timing) -> String {
+    t.cpu_ms.map(|c| format!(" (on-CPU {c:.2} ms)")).unwrap_or_default()
 }
 
 /// Encodes a row-major f64 array as a NumPy `.npy` (version 1.0, little-endian).
@@ -214,6 +253,9 @@ struct DistanceReport {
     edt_field_ms: f64,
     fmm1_ms: f64,
     fmm2_ms: f64,
+    /// On-CPU medians (see `Timing`); the ratios use the wall times, as scikit-fmm's do.
+    fmm1_cpu_ms: Option<f64>,
+    fmm2_cpu_ms: Option<f64>,
     fmm1_field_ms: f64,
     skfmm: Option<SkfmmTimes>,
     skfmm_missing: Option<String>,
@@ -234,6 +276,10 @@ struct PlanBenchReport {
     /// The distance field alone (the planner's configured method).
     field_only_ms: f64,
     astar_ms: f64,
+    astar_cpu_ms: Option<f64>,
+    /// Wall time per expansion: with `expansions`, it says whether a change made the search
+    /// do less or do it faster.
+    ns_per_expansion: f64,
     /// Length of the smoothed path, meters.
     length_m: f64,
     /// A* cost of the grid path, meters: with the length, it shows the path is unchanged.
@@ -340,12 +386,13 @@ fn bench_distance(args: &BenchArgs) -> anyhow::Result<()> {
     });
     let mut o1 = vec![];
     let mut o2 = vec![];
-    let fmm1_ms = median_ms(args.repeats, || {
+    let fmm1 = time_ms(args.repeats, || {
         o1 = signed_distance_fmm(&phi, n, n, FmmOrder::First).unwrap_or_default()
     });
-    let fmm2_ms = median_ms(args.repeats, || {
+    let fmm2 = time_ms(args.repeats, || {
         o2 = signed_distance_fmm(&phi, n, n, FmmOrder::Second).unwrap_or_default()
     });
+    let (fmm1_ms, fmm2_ms) = (fmm1.wall_ms, fmm2.wall_ms);
     let (skfmm, skfmm_missing) = match run_skfmm(args, &phi, n, (&o1, &o2)) {
         Ok(t) => (Some(t), None),
         Err(e) => (None, Some(e)),
@@ -357,6 +404,8 @@ fn bench_distance(args: &BenchArgs) -> anyhow::Result<()> {
         edt_field_ms,
         fmm1_ms,
         fmm2_ms,
+        fmm1_cpu_ms: fmm1.cpu_ms,
+        fmm2_cpu_ms: fmm2.cpu_ms,
         fmm1_field_ms,
         ratio_order1: skfmm.as_ref().map(|s| s.order1_ms / fmm1_ms),
         ratio_order2: skfmm.as_ref().map(|s| s.order2_ms / fmm2_ms),
@@ -374,8 +423,16 @@ fn bench_distance(args: &BenchArgs) -> anyhow::Result<()> {
     );
     println!("  planner field, exact EDT          {:8.2} ms", report.edt_field_ms);
     println!("  planner field, FMM order 1        {:8.2} ms", report.fmm1_field_ms);
-    println!("  signed distance, FMM order 1      {:8.2} ms", report.fmm1_ms);
-    println!("  signed distance, FMM order 2      {:8.2} ms", report.fmm2_ms);
+    println!(
+        "  signed distance, FMM order 1      {:8.2} ms{}",
+        report.fmm1_ms,
+        cpu_note(fmm1)
+    );
+    println!(
+        "  signed distance, FMM order 2      {:8.2} ms{}",
+        report.fmm2_ms,
+        cpu_note(fmm2)
+    );
     match (&report.skfmm, &report.skfmm_missing) {
         (Some(s), _) => {
             println!(
@@ -420,7 +477,7 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
     let (s, g) = corner_query(&map).context("no connected corner-to-corner query on this map")?;
     let mut ws = Workspace::new();
     let mut last = None;
-    let astar_ms = median_ms(args.repeats, || last = map.plan_cells(s, g, &mut ws, None).ok());
+    let astar = time_ms(args.repeats, || last = map.plan_cells(s, g, &mut ws, None).ok());
     let plan = last.context("the corner query stopped finding a path")?;
     let report = PlanBenchReport {
         map: args.map.display().to_string(),
@@ -431,7 +488,9 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
         repeats: args.repeats,
         distance_field_ms,
         field_only_ms,
-        astar_ms,
+        astar_ms: astar.wall_ms,
+        astar_cpu_ms: astar.cpu_ms,
+        ns_per_expansion: astar.wall_ms * 1e6 / plan.expansions.max(1) as f64,
         length_m: plan.length_m,
         cost_m: plan.cost_m,
         expansions: plan.expansions,
@@ -448,8 +507,15 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
             report.distance_field_ms, report.field_only_ms
         );
         println!(
-            "  A* corner to corner     {:8.2} ms  ({} expansions, {:.3} m long, cost {:.6} m, cells {:?} -> {:?})",
-            report.astar_ms, report.expansions, report.length_m, report.cost_m, report.start, report.goal
+            "  A* corner to corner     {:8.2} ms{}  ({} expansions, {:.0} ns each, {:.3} m long, cost {:.6} m, cells {:?} -> {:?})",
+            report.astar_ms,
+            cpu_note(astar),
+            report.expansions,
+            report.ns_per_expansion,
+            report.length_m,
+            report.cost_m,
+            report.start,
+            report.goal
         );
     }
     Ok(())
