@@ -21,12 +21,6 @@
 //!   deterministic. The queue pops exactly the order a binary heap would, with `O(1)` pushes
 //!   and pops instead of a chain of unpredictable comparisons (a 4-ary heap before it spent
 //!   more than half of a Willow Garage query in its sift-down).
-//! - Speed, per expansion: the eight neighbours are visited unrolled and without branches
-//!   on the move mask (a forbidden move looks at the expanded current cell, which never
-//!   improves), so the only unpredictable branch left is "this neighbour improved"; when a
-//!   bucket of the open list becomes active, the rows around each of its cells are
-//!   prefetched. Session 7 measured these with cachegrind on the Willow Garage query:
-//!   branch mispredictions per expansion fell from about 6 to about 2.
 //! - Speed: the [`Workspace`] keeps one 16-byte record per cell holding both the cell's
 //!   static data (cost factor, the 8-bit mask of allowed moves: bounds, passability, no
 //!   corner cutting) and its search state (g, the move it was reached by, a generation stamp
@@ -124,9 +118,6 @@ const MOVES: [(isize, isize, f64); 8] = [
     (-1, -1, SQRT2),
 ];
 
-/// `len / 2` of each move: a step costs `len / 2 · (c(a) + c(b))` (exact: halving is).
-const HALF_LEN: [f64; 8] = [0.5, 0.5, 0.5, 0.5, SQRT2 / 2.0, SQRT2 / 2.0, SQRT2 / 2.0, SQRT2 / 2.0];
-
 /// Open-list buckets per cell of f. A step raises f by at most `len · (c(a) + c(b)) / 2 + len`
 /// (a few cells for the planner's bounded factors), so the queue's ring of
 /// [`queue::RING`] buckets spans 32 cells ahead and nearly every push is an `O(1)` append.
@@ -214,20 +205,6 @@ impl Workspace {
         self.generation += 1;
         self.open.clear();
     }
-}
-
-/// Asks the CPU to bring the cache line holding `p` into L1. A hint only: it never faults,
-/// so `p` may point anywhere (out of bounds included); a no-op off x86-64.
-#[inline(always)]
-fn prefetch<T>(p: *const T) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: `prefetcht0` does not access memory architecturally and cannot fault, whatever
-    // the address; nothing is dereferenced.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast());
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = p;
 }
 
 #[inline(always)]
@@ -342,19 +319,11 @@ pub fn search(
     let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
     let mut expansions = 0usize;
 
-    // Entries of expanded cells are stale; expanded cells stay expanded. The test runs over
-    // a whole bucket when it becomes active, just before its cells are expanded, so it also
-    // asks for the rows above and below each live cell: the neighbour records the expansion
-    // will read arrive while the bucket's first cells are being expanded.
-    let recs_ptr = ws.recs.as_ptr();
-    while let Some(k) = ws.open.pop_live(|k| {
-        let i = queue::tie(k) as u32 as usize;
-        // Unconditional (stale entries too): a branch here would be a coin flip.
-        for o in [-wi - 1, -wi + 1, -1, 1, wi - 1, wi + 1] {
-            prefetch(recs_ptr.wrapping_offset(i as isize + o));
-        }
-        ws.recs[i].meta & !STATIC != expanded
-    }) {
+    // Entries of expanded cells are stale; expanded cells stay expanded.
+    while let Some(k) = ws
+        .open
+        .pop_live(|k| ws.recs[queue::tie(k) as u32 as usize].meta & !STATIC != expanded)
+    {
         let cur = queue::tie(k) as u32 as usize;
         let rc = ws.recs[cur];
         if rc.meta & !STATIC == expanded {
@@ -380,41 +349,33 @@ pub fn search(
         if expansions % 1024 == 0 && cancel.is_some_and(|c| c.load(AtomicOrdering::Relaxed)) {
             return Err(SearchError::Cancelled { expansions });
         }
-        let mask = rc.meta & MOVE_BITS;
-        // Signed offsets to the goal, so a neighbour's heuristic is two additions away.
-        let (ddx, ddy) = ((cur % w) as isize - gx as isize, (cur / w) as isize - gy as isize);
+        let mut mask = rc.meta & MOVE_BITS;
+        let (x, y) = (cur % w, cur / w);
         let c_cur = rc.cost as f64;
-        // One step per move, unrolled by the macro (`k` is a constant in each copy). A move
-        // the mask forbids looks at the current cell instead (its offset is masked to 0),
-        // which is expanded and so never improves: the one data-dependent branch per
-        // neighbour is the improvement test, and the index stays in bounds.
-        macro_rules! relax {
-            ($k:literal) => {{
-                let (dx, dy, _) = MOVES[$k];
-                let allowed = ((mask >> $k) & 1) as isize;
-                let nb = cur.wrapping_add_signed(offsets[$k] & -allowed);
-                let node = ws.recs[nb];
-                let stamp = node.meta & !STATIC;
-                let g_new = rc.g + HALF_LEN[$k] * (c_cur + node.cost as f64);
-                if (stamp != expanded) & ((stamp != reached) | (g_new < node.g)) {
-                    ws.recs[nb] = Rec {
-                        g: g_new,
-                        cost: node.cost,
-                        meta: (node.meta & MOVE_BITS) | ($k as u32) << DIR_SHIFT | reached,
-                    };
-                    let hn = octile((ddx + dx).unsigned_abs(), (ddy + dy).unsigned_abs());
-                    ws.open.push(open_key(g_new + hn, hn, nb as u32));
-                }
-            }};
+        while mask != 0 {
+            let k = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let nb = cur.wrapping_add_signed(offsets[k]);
+            let node = ws.recs[nb];
+            let stamp = node.meta & !STATIC;
+            if stamp == expanded {
+                continue;
+            }
+            let (dx, dy, len) = MOVES[k];
+            let g_new = rc.g + len * 0.5 * (c_cur + node.cost as f64);
+            if stamp != reached || g_new < node.g {
+                ws.recs[nb] = Rec {
+                    g: g_new,
+                    cost: node.cost,
+                    meta: (node.meta & MOVE_BITS) | (k as u32) << DIR_SHIFT | reached,
+                };
+                let hn = octile(
+                    x.wrapping_add_signed(dx).abs_diff(gx),
+                    y.wrapping_add_signed(dy).abs_diff(gy),
+                );
+                ws.open.push(open_key(g_new + hn, hn, nb as u32));
+            }
         }
-        relax!(0);
-        relax!(1);
-        relax!(2);
-        relax!(3);
-        relax!(4);
-        relax!(5);
-        relax!(6);
-        relax!(7);
     }
     Err(SearchError::NoPath { expansions })
 }

@@ -12,13 +12,9 @@
 //! Why not a heap: both searches push and pop hundreds of thousands of entries per query, and
 //! a heap pays a chain of dependent, unpredictable comparisons on every pop. Here the priority
 //! axis is cut into buckets `1 / buckets_per_unit` wide. Entries of later buckets are appended,
-//! unsorted, to a ring of bucket vectors ([`RING`] of them unless [`BucketQueue::with_ring`]
-//! says otherwise; `O(1)`); entries beyond the ring wait in a small overflow heap. Only the
-//! lowest non-empty bucket is ever ordered, when it becomes the active one: a bucket of at
-//! most [`SCAN_MAX`] entries is copied to a fixed array that each pop scans with selects
-//! (no data-dependent branch; A*'s buckets are mostly this short, and the insertion sort
-//! they got before mispredicted a few times per entry), a longer one is sorted once and
-//! popped from the end in `O(1)`. Entries pushed into the active bucket or below it
+//! unsorted, to a ring of [`RING`] bucket vectors (`O(1)`); entries beyond the ring wait in a
+//! small overflow heap. Only the lowest non-empty bucket is ever sorted, when it becomes the
+//! active one, and popping from it is `O(1)`. Entries pushed into the active bucket or below it
 //! (a priority that did not grow, e.g. a float rounding of f one ulp under its parent's) go to
 //! a side heap that is merged on the fly, so arbitrary push orders stay exact; they are just not
 //! the fast path. The searches' priorities grow by at most a few units per step, so almost every
@@ -36,9 +32,6 @@ use std::collections::BinaryHeap;
 /// Bucket vectors in the ring: with `buckets_per_unit` b, the ring spans `RING / b` priority
 /// units ahead of the active bucket.
 pub const RING: usize = 1024;
-
-/// Active buckets with at most this many entries are not sorted (see [`BucketQueue::advance`]).
-pub const SCAN_MAX: usize = 8;
 
 /// The queue key of a non-negative priority and a tie-break (smaller pops first).
 ///
@@ -68,20 +61,12 @@ pub struct BucketQueue {
     buckets_per_unit: f64,
     /// The active bucket. Every entry of a bucket `<= cur` is in `sorted` or `late`.
     cur: u64,
-    /// The active bucket's entries in descending order (the minimum at the end), when it
-    /// has more than [`SCAN_MAX`] of them.
+    /// The active bucket's entries in descending order: the minimum is at the end.
     sorted: Vec<u128>,
-    /// Otherwise its entries, unsorted, the free slots holding `u128::MAX` (no key is that:
-    /// it would be a NaN priority). Boxed to keep the queue (and the search workspaces that
-    /// embed it) small to move.
-    small: Box<[u128; SCAN_MAX]>,
-    small_len: usize,
     /// Entries pushed into the active bucket (or below it) after it was sorted.
     late: BinaryHeap<Reverse<u128>>,
-    /// Bucket `b` in `(cur, cur + ring.len())` lives in `ring[b & ring_mask]`, unsorted.
+    /// Bucket `b` in `(cur, cur + RING)` lives in `ring[b % RING]`, unsorted.
     ring: Vec<Vec<u128>>,
-    /// `ring.len() - 1`; the ring's length is a power of two.
-    ring_mask: u64,
     ring_len: usize,
     /// Buckets `>= cur + RING`.
     overflow: BinaryHeap<Reverse<u128>>,
@@ -91,30 +76,16 @@ pub struct BucketQueue {
 impl BucketQueue {
     /// A queue whose buckets are `1 / buckets_per_unit` priority units wide.
     pub fn new(buckets_per_unit: f64) -> Self {
-        Self::with_ring(buckets_per_unit, RING)
-    }
-
-    /// A queue whose buckets are `1 / buckets_per_unit` priority units wide, with a ring of
-    /// `ring` buckets (a power of two), so pushes up to `ring / buckets_per_unit` units above
-    /// the last pop take the fast path.
-    pub fn with_ring(buckets_per_unit: f64, ring: usize) -> Self {
         assert!(
             buckets_per_unit.is_finite() && buckets_per_unit > 0.0,
             "buckets_per_unit must be positive, got {buckets_per_unit}"
-        );
-        assert!(
-            ring.is_power_of_two() && ring >= 2,
-            "ring must be a power of two >= 2, got {ring}"
         );
         Self {
             buckets_per_unit,
             cur: 0,
             sorted: Vec::new(),
-            small: Box::new([u128::MAX; SCAN_MAX]),
-            small_len: 0,
             late: BinaryHeap::new(),
-            ring: (0..ring).map(|_| Vec::new()).collect(),
-            ring_mask: ring as u64 - 1,
+            ring: (0..RING).map(|_| Vec::new()).collect(),
             ring_len: 0,
             overflow: BinaryHeap::new(),
             len: 0,
@@ -130,8 +101,6 @@ impl BucketQueue {
         }
         self.ring_len = 0;
         self.sorted.clear();
-        self.small.fill(u128::MAX);
-        self.small_len = 0;
         self.late.clear();
         self.overflow.clear();
         self.cur = 0;
@@ -158,38 +127,21 @@ impl BucketQueue {
         let b = self.bucket(k);
         if b <= self.cur {
             self.late.push(Reverse(k));
-        } else if b - self.cur <= self.ring_mask {
-            self.ring[(b & self.ring_mask) as usize].push(k);
+        } else if b - self.cur < RING as u64 {
+            self.ring[(b % RING as u64) as usize].push(k);
             self.ring_len += 1;
         } else {
             self.overflow.push(Reverse(k));
         }
     }
 
-    /// The position and value of the active bucket's smallest entry (a position in `small`,
-    /// or `usize::MAX` for the end of `sorted`).
-    #[inline(always)]
-    fn active_min(&self) -> Option<(usize, u128)> {
-        if self.small_len == 0 {
-            return self.sorted.last().map(|k| (usize::MAX, *k));
-        }
-        // A fixed-length scan with selects: no data-dependent branch at all.
-        let (mut at, mut best) = (0, self.small[0]);
-        for (i, k) in self.small.iter().enumerate().skip(1) {
-            let less = *k < best;
-            best = if less { *k } else { best };
-            at = if less { i } else { at };
-        }
-        Some((at, best))
-    }
-
     /// The smallest key, without removing it (it may have to activate the next bucket).
     #[inline]
     pub fn peek(&mut self) -> Option<u128> {
         loop {
-            return match (self.active_min(), self.late.peek()) {
-                (Some((_, a)), Some(Reverse(b))) => Some(a.min(*b)),
-                (Some((_, a)), None) => Some(a),
+            return match (self.sorted.last(), self.late.peek()) {
+                (Some(a), Some(Reverse(b))) => Some((*a).min(*b)),
+                (Some(a), None) => Some(*a),
                 (None, Some(Reverse(b))) => Some(*b),
                 (None, None) => {
                     if self.advance(&|_| true) {
@@ -216,17 +168,9 @@ impl BucketQueue {
     #[inline]
     pub fn pop_live(&mut self, live: impl Fn(u128) -> bool) -> Option<u128> {
         loop {
-            let k = match (self.active_min(), self.late.peek()) {
-                (Some((_, a)), Some(Reverse(b))) if *b < a => self.late.pop().map(|r| r.0),
-                (Some((at, a)), _) => {
-                    if at == usize::MAX {
-                        self.sorted.pop();
-                    } else {
-                        self.small[at] = u128::MAX;
-                        self.small_len -= 1;
-                    }
-                    Some(a)
-                }
+            let k = match (self.sorted.last(), self.late.peek()) {
+                (Some(a), Some(Reverse(b))) if b < a => self.late.pop().map(|r| r.0),
+                (Some(_), _) => self.sorted.pop(),
                 (None, Some(_)) => self.late.pop().map(|r| r.0),
                 (None, None) => {
                     if self.advance(&live) {
@@ -246,7 +190,7 @@ impl BucketQueue {
         let next = if self.ring_len > 0 {
             // Ring entries all lie in (cur, cur + RING), so this stops within the ring.
             let mut b = self.cur + 1;
-            while self.ring[(b & self.ring_mask) as usize].is_empty() {
+            while self.ring[(b % RING as u64) as usize].is_empty() {
                 b += 1;
             }
             b
@@ -256,42 +200,26 @@ impl BucketQueue {
             return false;
         };
         self.cur = next;
-        let slot = &mut self.ring[(next & self.ring_mask) as usize];
+        let slot = &mut self.ring[(next % RING as u64) as usize];
         self.ring_len -= slot.len();
         // The active vector is empty here; swapping recycles both allocations.
         std::mem::swap(&mut self.sorted, slot);
-        // A branch-free `retain`: every entry is written, only live ones advance the end
-        // (the test is a coin flip, about a third of the entries being stale).
         let before = self.sorted.len();
-        let mut kept = 0;
-        for i in 0..before {
-            let k = self.sorted[i];
-            self.sorted[kept] = k;
-            kept += live(k) as usize;
-        }
-        self.sorted.truncate(kept);
-        self.len -= before - kept;
-        // Short buckets (most of them in A*) are scanned on each pop instead: a few
-        // branch-free comparisons beat a sort's unpredictable ones.
-        if kept <= SCAN_MAX {
-            self.small[..kept].copy_from_slice(&self.sorted);
-            self.small_len = kept;
-            self.sorted.clear();
-        } else {
-            self.sorted.sort_unstable_by(|a, b| b.cmp(a));
-        }
+        self.sorted.retain(|k| live(*k));
+        self.len -= before - self.sorted.len();
+        self.sorted.sort_unstable_by(|a, b| b.cmp(a));
         // The window moved: overflow entries that now fall inside it join the ring (or the
         // active bucket), so every later bucket is found by the ring scan alone.
         while let Some(Reverse(k)) = self.overflow.peek().copied() {
             let b = self.bucket(k);
-            if b > next && b - next > self.ring_mask {
+            if b > next && b - next >= RING as u64 {
                 break;
             }
             self.overflow.pop();
             if b <= next {
                 self.late.push(Reverse(k));
             } else {
-                self.ring[(b & self.ring_mask) as usize].push(k);
+                self.ring[(b % RING as u64) as usize].push(k);
                 self.ring_len += 1;
             }
         }
@@ -327,24 +255,6 @@ mod tests {
             vec![(0.5, 4), (3.0, 1), (3.0, 5), (2000.0, 3), (1e6, 0), (f64::INFINITY, 2)]
         );
         assert!(q.is_empty() && q.pop().is_none());
-    }
-
-    #[test]
-    fn scanned_and_sorted_buckets_pop_in_key_order() {
-        // Bucket [1, 2) gets SCAN_MAX entries (scanned), bucket [3, 4) one more (sorted),
-        // pushed in scrambled order; both must pop by priority, then tie-break.
-        let mut q = BucketQueue::new(1.0);
-        let mut want = Vec::new();
-        for (base, n) in [(1.0, SCAN_MAX), (3.0, SCAN_MAX + 1)] {
-            for i in 0..n as u64 {
-                let j = (i * 5 + 3) % n as u64;
-                q.push(key(base + (j % 3) as f64 * 0.25, j));
-                want.push(key(base + (j % 3) as f64 * 0.25, j));
-            }
-        }
-        want.sort_unstable();
-        let got: Vec<u128> = std::iter::from_fn(|| q.pop()).collect();
-        assert_eq!(got, want);
     }
 
     /// One step of a random workload: push a priority relative to the last popped one (which
@@ -410,15 +320,10 @@ mod tests {
         }
 
         /// Pops come out exactly as from a binary heap of the same keys, for any interleaving,
-        /// bucket width, ring length (short rings push most entries through the overflow;
-        /// wide buckets sort, narrow ones are scanned) and reuse after `clear`.
+        /// bucket width and reuse after `clear`.
         #[test]
-        fn pops_match_a_binary_heap(
-            ops in ops(),
-            width in prop_oneof![Just(1.0), Just(16.0), Just(256.0), Just(4096.0)],
-            ring in prop_oneof![Just(2usize), Just(64), Just(RING), Just(8192)],
-        ) {
-            let mut q = BucketQueue::with_ring(width, ring);
+        fn pops_match_a_binary_heap(ops in ops(), width in prop_oneof![Just(1.0), Just(16.0), Just(256.0)]) {
+            let mut q = BucketQueue::new(width);
             for _round in 0..2 {
                 let mut reference = BinaryHeap::new();
                 let mut last = 10.0f64;
