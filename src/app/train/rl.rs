@@ -506,7 +506,12 @@ pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnM
             progress(&format!("imitation: epoch {epoch}/{} loss {loss:.5}", args.il_epochs));
         }
         let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
-        evals.push(evaluate(&policy, &p, args.eval_episodes, 0)?);
+        let e = evaluate(&policy, &p, args.eval_episodes, 0)?;
+        progress(&format!(
+            "validation after imitation: success {:.2} collision {:.2} timeout {:.2}",
+            e.success_rate, e.collision_rate, e.timeout_rate
+        ));
+        evals.push(e);
     }
 
     // 2. Reinforcement learning.
