@@ -370,13 +370,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.safetensors");
         let net = crate::nav::policy::value::net::ValueNet::init(
-            crate::nav::policy::value::net::ValueMeta {
-                format_version: crate::nav::policy::value::net::FORMAT_VERSION,
-                kind: ValueKind::Cadrl,
-                holonomic: true,
-                v_pref_mps: 1.0,
-                source: "test".into(),
-            },
+            crate::nav::policy::value::net::ValueMeta::crowdnav(ValueKind::Cadrl, "test"),
             1,
         )
         .unwrap();

@@ -151,6 +151,22 @@ pub fn run_all(
     Ok(out)
 }
 
+/// One suite's summary as a markdown table row (the columns of [`markdown_table`]).
+fn summary_row(r: &NavBenchReport) -> String {
+    format!(
+        "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {:.0} |\n",
+        r.policy,
+        r.suite,
+        r.episodes,
+        r.success_rate,
+        r.collision_rate,
+        r.timeout_rate,
+        r.mean_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "-".into()),
+        r.decision_hz,
+        r.median_compute_us
+    )
+}
+
 /// Table III as markdown: one row per policy and suite.
 pub fn table_markdown(entries: &[TableEntry]) -> String {
     let mut s = String::from(
@@ -159,21 +175,7 @@ pub fn table_markdown(entries: &[TableEntry]) -> String {
     );
     for e in entries {
         match &e.report {
-            Some(r) => {
-                let _ = writeln!(
-                    s,
-                    "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {:.0} |",
-                    r.policy,
-                    r.suite,
-                    r.episodes,
-                    r.success_rate,
-                    r.collision_rate,
-                    r.timeout_rate,
-                    r.mean_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "-".into()),
-                    r.decision_hz,
-                    r.median_compute_us
-                );
-            }
+            Some(r) => s.push_str(&summary_row(r)),
             None => {
                 let why = e.error.as_deref().unwrap_or("").replace('|', "/");
                 let _ = writeln!(s, "| {} | {} | not run: {why} | | | | | | |", e.policy, e.suite);
@@ -449,21 +451,10 @@ pub fn markdown_table(r: &NavBenchReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "| policy | suite | episodes | success | collision | timeout | mean time (s) | decision Hz |"
+        "| policy | suite | episodes | success | collision | timeout | mean time (s) | decision Hz | median compute (us) |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
-    let _ = writeln!(
-        s,
-        "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.1} |",
-        r.policy,
-        r.suite,
-        r.episodes,
-        r.success_rate,
-        r.collision_rate,
-        r.timeout_rate,
-        r.mean_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "-".into()),
-        r.decision_hz
-    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    s.push_str(&summary_row(r));
     for row in &r.rows {
         if row.outcome != Outcome::Success {
             let _ = writeln!(

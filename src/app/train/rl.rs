@@ -42,7 +42,7 @@ use crate::app::episode::Outcome;
 use crate::config::Config;
 use crate::nav::geom::Vector2;
 use crate::nav::orca::AgentParams;
-use crate::nav::policy::value::net::{Kind, ValueMeta, ValueNet, FORMAT_VERSION};
+use crate::nav::policy::value::net::{Kind, ValueMeta, ValueNet};
 use crate::nav::policy::value::{action_velocity, rotate, ValuePolicy, JOINT_DIM};
 
 #[derive(Debug, Clone, Args)]
@@ -435,11 +435,8 @@ pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnM
         }
         None => ValueNet::init(
             ValueMeta {
-                format_version: FORMAT_VERSION,
-                kind,
-                holonomic: true,
                 v_pref_mps: p.robot_v_pref_mps,
-                source: source.clone(),
+                ..ValueMeta::crowdnav(kind, &source)
             },
             args.seed,
         )?,
@@ -720,13 +717,7 @@ mod tests {
     use crate::nav::policy::value::{HumanState, SelfState};
 
     fn meta(kind: Kind) -> ValueMeta {
-        ValueMeta {
-            format_version: FORMAT_VERSION,
-            kind,
-            holonomic: true,
-            v_pref_mps: 1.0,
-            source: "test".into(),
-        }
+        ValueMeta::crowdnav(kind, "test")
     }
 
     /// Crowds whose value is a known function of the goal distance and the nearest human.

@@ -82,6 +82,19 @@ pub struct ValueMeta {
     pub source: String,
 }
 
+impl ValueMeta {
+    /// A network for CrowdNav's training robot: holonomic, preferred speed 1 m/s.
+    pub fn crowdnav(kind: Kind, source: &str) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            kind,
+            holonomic: true,
+            v_pref_mps: 1.0,
+            source: source.to_string(),
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum NetError {
     #[error("value network metadata: {0}")]

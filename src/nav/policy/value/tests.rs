@@ -3,17 +3,11 @@ use std::collections::HashMap;
 use candle_core::{Device, Tensor};
 use proptest::prelude::*;
 
-use super::net::{Kind, NetError, ValueMeta, ValueNet, FORMAT_VERSION};
+use super::net::{Kind, NetError, ValueMeta, ValueNet};
 use super::*;
 
 fn meta(kind: Kind) -> ValueMeta {
-    ValueMeta {
-        format_version: FORMAT_VERSION,
-        kind,
-        holonomic: true,
-        v_pref_mps: 1.0,
-        source: "test".into(),
-    }
+    ValueMeta::crowdnav(kind, "test")
 }
 
 fn robot_at_origin() -> SelfState {
