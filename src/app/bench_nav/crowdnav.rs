@@ -137,6 +137,32 @@ impl Default for CrowdNavParams {
     }
 }
 
+impl CrowdNavParams {
+    /// An ORCA agent with CrowdNav's RVO2 settings, of radius `radius_m` plus the RVO2 pad.
+    pub fn orca_agent(&self, radius_m: f64, v_pref_mps: f64) -> AgentParams {
+        let (nd, nn, th, tho) = self.orca;
+        AgentParams::new(nd, nn, th, tho, radius_m + self.orca_radius_pad_m, v_pref_mps)
+    }
+
+    /// CrowdNav's reward with this environment's discomfort distance.
+    pub fn reward(&self) -> RewardParams {
+        RewardParams {
+            discomfort_dist_m: self.discomfort_dist_m,
+            ..RewardParams::default()
+        }
+    }
+}
+
+/// `v` shortened to at most `max_mps` (a holonomic robot's speed limit).
+pub fn clamp_speed(v: Vector2<f64>, max_mps: f64) -> Vector2<f64> {
+    let s = v.norm();
+    if s > max_mps {
+        v * (max_mps / s)
+    } else {
+        v
+    }
+}
+
 /// One human's start and goal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HumanSpec {
@@ -357,6 +383,27 @@ impl<'a> CrowdEnv<'a> {
             .collect()
     }
 
+    /// Every human's true state as an ORCA neighbour, its radius grown by `pad_m`.
+    pub fn human_obstacles(&self, pad_m: f64) -> Vec<Obstacle> {
+        self.human_states()
+            .iter()
+            .map(|h| Obstacle {
+                position: Point2::new(h.px, h.py),
+                velocity: Vector2::new(h.vx, h.vy),
+                radius_m: h.radius_m + pad_m,
+                track_id: None,
+            })
+            .collect()
+    }
+
+    /// The ORCA robot `agent`'s new velocity among `neighbours`, preferring the goal.
+    pub fn orca_robot_velocity(&self, agent: &AgentParams, neighbours: &[Obstacle]) -> Vector2<f64> {
+        let pos = Vector2::new(self.pose.x_m, self.pose.y_m);
+        let goal = Vector2::new(self.goal.x_m, self.goal.y_m);
+        let pref = preferred_velocity(pos, goal, agent.max_speed_mps);
+        orca_robot_velocity(agent, pos, self.robot_vel, pref, neighbours, self.p.time_step_s)
+    }
+
     /// Discs for the depth renderer, humans as 1.7 m cylinders.
     fn cylinders(&self, out: &mut Vec<Cylinder>) {
         out.clear();
@@ -372,15 +419,7 @@ impl<'a> CrowdEnv<'a> {
     pub fn step(&mut self, new_vel: Vector2<f64>, rotation_rad: f64) -> Step {
         let p = self.p;
         let dt = p.time_step_s;
-        let (nd, nn, th, tho) = p.orca;
-        let human_agent = AgentParams::new(
-            nd,
-            nn,
-            th,
-            tho,
-            p.human_radius_m + p.orca_radius_pad_m,
-            p.human_v_pref_mps,
-        );
+        let human_agent = p.orca_agent(p.human_radius_m, p.human_v_pref_mps);
         // The humans act: each its own ORCA among the other humans (the robot is invisible).
         let actions: Vec<Vector2<f64>> = self
             .people
@@ -438,17 +477,17 @@ impl<'a> CrowdEnv<'a> {
             });
         }
 
-        let rewards = RewardParams::default();
+        let rewards = p.reward();
         let (outcome, reward) = if self.time_s() >= p.time_limit_s - 1.0 {
             (Some(Outcome::Timeout), 0.0)
         } else if collision {
             (Some(Outcome::Collision), rewards.collision)
         } else if reached {
             (Some(Outcome::Success), rewards.success)
-        } else if dmin < p.discomfort_dist_m {
+        } else if dmin < rewards.discomfort_dist_m {
             (
                 None,
-                (dmin - p.discomfort_dist_m) * rewards.discomfort_penalty_factor * dt,
+                (dmin - rewards.discomfort_dist_m) * rewards.discomfort_penalty_factor * dt,
             )
         } else {
             (None, 0.0)
@@ -497,15 +536,7 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
     let p = setup.params;
     let wall = Instant::now();
     let dt = p.time_step_s;
-    let (nd, nn, th, tho) = p.orca;
-    let robot_agent = AgentParams::new(
-        nd,
-        nn,
-        th,
-        tho,
-        p.robot_radius_m + p.orca_radius_pad_m,
-        p.robot_v_pref_mps,
-    );
+    let robot_agent = p.orca_agent(p.robot_radius_m, p.robot_v_pref_mps);
     let unicycle_limits = RobotConfig {
         max_linear_mps: p.robot_v_pref_mps,
         max_angular_radps: p.unicycle_max_angular_radps,
@@ -540,16 +571,7 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
         let pose = env.pose();
         let mut render_s = std::time::Duration::ZERO;
         let obstacles: Vec<Obstacle> = match depth.as_mut() {
-            None => env
-                .human_states()
-                .iter()
-                .map(|h| Obstacle {
-                    position: Point2::new(h.px, h.py),
-                    velocity: Vector2::new(h.vx, h.vy),
-                    radius_m: h.radius_m,
-                    track_id: None,
-                })
-                .collect(),
+            None => env.human_obstacles(0.0),
             Some((renderer, pipeline, image, rng)) => {
                 env.cylinders(&mut cylinders);
                 // Rendering stands for the camera, not the robot's compute: not timed.
@@ -561,24 +583,13 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
         };
         let v_holo = match setup.policy {
             CrowdPolicy::Orca => {
-                let padded: Vec<Obstacle> = if depth.is_none() {
-                    obstacles
-                        .iter()
-                        .map(|o| Obstacle {
-                            radius_m: o.radius_m + p.orca_radius_pad_m,
-                            ..*o
-                        })
-                        .collect()
+                // Perfect perception gives ORCA CrowdNav's padded discs; tracks come padded.
+                let neighbours = if depth.is_none() {
+                    env.human_obstacles(p.orca_radius_pad_m)
                 } else {
                     obstacles
                 };
-                let p_robot = Vector2::new(pose.x_m, pose.y_m);
-                let pref = preferred_velocity(
-                    p_robot,
-                    Vector2::new(env.goal().x_m, env.goal().y_m),
-                    p.robot_v_pref_mps,
-                );
-                orca_robot_velocity(&robot_agent, p_robot, env.robot_velocity(), pref, &padded, dt)
+                env.orca_robot_velocity(&robot_agent, &neighbours)
             }
             CrowdPolicy::Value(policy) => {
                 let seen: Vec<HumanState> = obstacles.iter().map(obstacle_as_human).collect();
@@ -588,13 +599,7 @@ pub fn run_case(humans: &[HumanSpec], setup: &CaseSetup<'_>) -> anyhow::Result<E
         };
         // (new velocity in the world, rotation this step)
         let (new_vel, rotation) = if setup.holonomic {
-            let s = v_holo.norm();
-            let v = if s > p.robot_v_pref_mps {
-                v_holo * (p.robot_v_pref_mps / s)
-            } else {
-                v_holo
-            };
-            (v, 0.0)
+            (clamp_speed(v_holo, p.robot_v_pref_mps), 0.0)
         } else {
             let cmd = holonomic_to_unicycle(v_holo, pose.yaw_rad, 1.0 / dt, &unicycle_limits);
             let r = cmd.angular_radps * dt;

@@ -36,11 +36,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::app::baselines::{orca_robot_velocity, preferred_velocity};
-use crate::app::bench_nav::crowdnav::{generate_case, CrowdEnv, CrowdNavParams, Layout};
+use crate::app::bench_nav::crowdnav::{clamp_speed, generate_case, CrowdEnv, CrowdNavParams, Layout};
 use crate::app::episode::Outcome;
 use crate::config::Config;
-use crate::nav::geom::Vector2;
 use crate::nav::orca::AgentParams;
 use crate::nav::policy::value::net::{Kind, ValueMeta, ValueNet};
 use crate::nav::policy::value::{action_velocity, rotate, ValuePolicy, JOINT_DIM};
@@ -235,32 +233,14 @@ fn rollout(p: &CrowdNavParams, case: u64, driver: &mut Driver<'_>, scratch: &mut
     let mut env = CrowdEnv::new(p, &humans, false);
     let mut states = Vec::new();
     let mut rewards = Vec::new();
-    let goal = Vector2::new(env.goal().x_m, env.goal().y_m);
     loop {
         states.push(joint_state(&env));
         let me = env.self_state();
         let v = match driver {
-            Driver::Orca(agent) => {
-                let obstacles: Vec<_> = env
-                    .human_states()
-                    .iter()
-                    .map(|h| crate::nav::obstacles::Obstacle {
-                        position: crate::nav::geom::Point2::new(h.px, h.py),
-                        velocity: Vector2::new(h.vx, h.vy),
-                        radius_m: h.radius_m + p.orca_radius_pad_m,
-                        track_id: None,
-                    })
-                    .collect();
-                let pos = Vector2::new(me.px, me.py);
-                let pref = preferred_velocity(pos, goal, p.robot_v_pref_mps);
-                let v = orca_robot_velocity(agent, pos, Vector2::new(me.vx, me.vy), pref, &obstacles, p.time_step_s);
-                let s = v.norm();
-                if s > p.robot_v_pref_mps {
-                    v * (p.robot_v_pref_mps / s)
-                } else {
-                    v
-                }
-            }
+            Driver::Orca(agent) => clamp_speed(
+                env.orca_robot_velocity(agent, &env.human_obstacles(p.orca_radius_pad_m)),
+                p.robot_v_pref_mps,
+            ),
             Driver::Value { policy, epsilon, rng } => {
                 let action = if rng.random::<f64>() < *epsilon {
                     policy.space.actions[rng.random_range(0..policy.space.len())]
@@ -453,15 +433,7 @@ pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnM
 
     // 1. Imitation of ORCA.
     if il_episodes > 0 {
-        let (nd, nn, th, tho) = p.orca;
-        let demo = AgentParams::new(
-            nd,
-            nn,
-            th,
-            tho,
-            p.robot_radius_m + p.orca_radius_pad_m + args.safety_space,
-            p.robot_v_pref_mps,
-        );
+        let demo = p.orca_agent(p.robot_radius_m + args.safety_space, p.robot_v_pref_mps);
         let mut kept = 0;
         for k in 0..il_episodes {
             let r = rollout(&p, case, &mut Driver::Orca(demo), &mut scratch)?;
