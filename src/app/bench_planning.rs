@@ -271,8 +271,12 @@ struct PlanBenchReport {
     start: [usize; 2],
     goal: [usize; 2],
     repeats: usize,
-    /// Distance field, cost factors and move masks: what a map refresh costs.
+    /// Distance field, cost factors and move masks: what a map refresh costs (no landmarks,
+    /// as while mapping).
     distance_field_ms: f64,
+    /// The same plus the landmark table: preparing a saved map for the default planner.
+    with_landmarks_ms: f64,
+    landmarks: usize,
     /// The distance field alone (the planner's configured method).
     field_only_ms: f64,
     astar_ms: f64,
@@ -285,6 +289,12 @@ struct PlanBenchReport {
     /// A* cost of the grid path, meters: with the length, it shows the path is unchanged.
     cost_m: f64,
     expansions: usize,
+    /// The same query with plain octile A* (no landmarks), same run.
+    astar_plain_ms: f64,
+    astar_plain_cpu_ms: Option<f64>,
+    expansions_plain: usize,
+    /// Plain over landmark A* wall time.
+    speedup: f64,
 }
 
 fn run_skfmm(args: &BenchArgs, phi: &[f64], n: usize, ours: (&[f64], &[f64])) -> Result<SkfmmTimes, String> {
@@ -459,8 +469,18 @@ fn bench_distance(args: &BenchArgs) -> anyhow::Result<()> {
 fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
     let loaded = load_map(&args.map)?;
     let params = PlannerParams::default();
-    let mut map = None;
+    let plain_params = PlannerParams {
+        landmarks: 0,
+        ..params.clone()
+    };
+    let mut plain = None;
     let distance_field_ms = median_ms(args.repeats, || {
+        plain = Some(PlanningMap::new(loaded.grid.clone(), &plain_params))
+    });
+    let plain = plain.context("no planning map")?;
+    let mut map = None;
+    // Fewer repeats: each is a few floods of the map.
+    let with_landmarks_ms = median_ms(args.repeats.div_ceil(4).max(1), || {
         map = Some(PlanningMap::new(loaded.grid.clone(), &params))
     });
     let map = map.context("no planning map")?;
@@ -479,6 +499,12 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
     let mut last = None;
     let astar = time_ms(args.repeats, || last = map.plan_cells(s, g, &mut ws, None).ok());
     let plan = last.context("the corner query stopped finding a path")?;
+    let mut ws_plain = Workspace::new();
+    let mut last_plain = None;
+    let astar_plain = time_ms(args.repeats, || {
+        last_plain = plain.plan_cells(s, g, &mut ws_plain, None).ok()
+    });
+    let plan_plain = last_plain.context("the corner query stopped finding a path")?;
     let report = PlanBenchReport {
         map: args.map.display().to_string(),
         width: map.grid().width(),
@@ -487,6 +513,8 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
         goal: [g.col, g.row],
         repeats: args.repeats,
         distance_field_ms,
+        with_landmarks_ms,
+        landmarks: map.landmarks().map_or(0, |l| l.count()),
         field_only_ms,
         astar_ms: astar.wall_ms,
         astar_cpu_ms: astar.cpu_ms,
@@ -494,6 +522,10 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
         length_m: plan.length_m,
         cost_m: plan.cost_m,
         expansions: plan.expansions,
+        astar_plain_ms: astar_plain.wall_ms,
+        astar_plain_cpu_ms: astar_plain.cpu_ms,
+        expansions_plain: plan_plain.expansions,
+        speedup: astar_plain.wall_ms / astar.wall_ms.max(1e-9),
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -507,6 +539,10 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
             report.distance_field_ms, report.field_only_ms
         );
         println!(
+            "  + {} landmarks            {:8.2} ms  (prepared once per saved map)",
+            report.landmarks, report.with_landmarks_ms
+        );
+        println!(
             "  A* corner to corner     {:8.2} ms{}  ({} expansions, {:.0} ns each, {:.3} m long, cost {:.6} m, cells {:?} -> {:?})",
             report.astar_ms,
             cpu_note(astar),
@@ -516,6 +552,15 @@ fn bench_plan(args: &BenchArgs) -> anyhow::Result<()> {
             report.cost_m,
             report.start,
             report.goal
+        );
+        println!(
+            "  the same, plain octile  {:8.2} ms{}  ({} expansions, {:.3} m long, cost {:.6} m; landmarks {:.1}x faster)",
+            report.astar_plain_ms,
+            cpu_note(astar_plain),
+            report.expansions_plain,
+            plan_plain.length_m,
+            plan_plain.cost_m,
+            report.speedup
         );
     }
     Ok(())

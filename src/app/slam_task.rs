@@ -35,7 +35,7 @@ use crate::hw::DepthFrame;
 use crate::nav::geom::Pose2;
 use crate::nav::grid::OccupancyGrid;
 use crate::nav::localize::LocalizationState;
-use crate::nav::planner::PlanningMap;
+use crate::nav::planner::{PlannerParams, PlanningMap};
 use crate::nav::slam::mode::{SlamEngine, SlamMode};
 use crate::nav::slam::odometry::WheelGeometry;
 
@@ -158,7 +158,7 @@ pub struct SlamWorker {
     busy: Arc<AtomicBool>,
     out: watch::Sender<Arc<SlamSnapshot>>,
     log: Option<mpsc::Sender<LogLine>>,
-    planner: crate::nav::planner::PlannerParams,
+    planner: PlannerParams,
     snapshot: SlamSnapshot,
     next_map_s: f64,
     rejected_odometry: u64,
@@ -355,10 +355,20 @@ impl SlamWorker {
         }
     }
 
-    /// Publishes the engine's current map and a planning map of it.
+    /// Publishes the engine's current map and a planning map of it. While mapping, the map is
+    /// replaced every [`MAP_PERIOD_S`] on this thread, so its planning map skips the landmark
+    /// table (a few floods of the map, paid back only over several queries); the final map
+    /// that localization keeps gets one.
     fn publish_map(&mut self) {
         let grid = self.engine.occupancy_grid().into_owned();
-        let planning = PlanningMap::new(grid.clone(), &self.planner);
+        let params = match self.snapshot.mode {
+            SlamMode::Mapping => PlannerParams {
+                landmarks: 0,
+                ..self.planner.clone()
+            },
+            SlamMode::Localization => self.planner.clone(),
+        };
+        let planning = PlanningMap::new(grid.clone(), &params);
         self.snapshot.map = Some(Arc::new(grid));
         self.snapshot.planning = Some(Arc::new(planning));
         self.snapshot.map_version += 1;

@@ -37,6 +37,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering as AtomicOrdering};
 
 use thiserror::Error;
 
+use super::landmarks::Landmarks;
 use super::queue::{self, BucketQueue};
 
 /// A grid prepared for search. All slices are row-major `width x height`.
@@ -56,6 +57,10 @@ pub struct SearchGrid<'a> {
     /// The identity of this grid's contents, so a [`Workspace`] can keep the grid loaded
     /// between queries; `None` loads it again for every query (fine for small grids).
     pub id: Option<GridId>,
+    /// Landmark distances built on this same grid ([`Landmarks::build`]): the heuristic
+    /// becomes the larger of the octile distance and their bounds, which follow walls and
+    /// corridors. Same results, far fewer expansions on building maps.
+    pub landmarks: Option<&'a Landmarks>,
 }
 
 /// Names the contents of a [`SearchGrid`]: every grid given the same id must have the same
@@ -93,12 +98,13 @@ pub enum SearchError {
     #[error("start or goal index {index} is outside the {width} x {height} grid")]
     OutOfBounds { index: usize, width: usize, height: usize },
     #[error(
-        "grid slices have lengths {cost} (cost), {clearance} (clearance) and {moves} (moves), expected {expected}"
+        "grid slices have lengths {cost} (cost), {clearance} (clearance), {moves} (moves) and {landmarks} (landmark table), expected {expected}"
     )]
     SizeMismatch {
         cost: usize,
         clearance: usize,
         moves: usize,
+        landmarks: usize,
         expected: usize,
     },
 }
@@ -107,7 +113,7 @@ const SQRT2: f64 = std::f64::consts::SQRT_2;
 
 /// Neighbour offsets: 4 straight, then 4 diagonal. Fixed order for determinism; bit `k` of a
 /// move mask stands for `MOVES[k]`.
-const MOVES: [(isize, isize, f64); 8] = [
+pub(crate) const MOVES: [(isize, isize, f64); 8] = [
     (1, 0, 1.0),
     (-1, 0, 1.0),
     (0, 1, 1.0),
@@ -288,11 +294,13 @@ pub fn search(
     let (w, h) = (grid.width, grid.height);
     let n = w * h;
     let moves_len = grid.moves.map_or(n, <[u8]>::len);
-    if grid.cost.len() != n || grid.clearance.len() != n || moves_len != n {
+    let landmarks_len = grid.landmarks.map_or(n, Landmarks::cell_count);
+    if grid.cost.len() != n || grid.clearance.len() != n || moves_len != n || landmarks_len != n {
         return Err(SearchError::SizeMismatch {
             cost: grid.cost.len(),
             clearance: grid.clearance.len(),
             moves: moves_len,
+            landmarks: landmarks_len,
             expected: n,
         });
     }
@@ -313,7 +321,16 @@ pub fn search(
     r.g = 0.0;
     r.meta = (r.meta & MOVE_BITS) | reached;
     let (gx, gy) = (goal % w, goal / w);
-    let h0 = octile((start % w).abs_diff(gx), (start / w).abs_diff(gy));
+    let to_goal = grid.landmarks.map(|l| (l, l.of(goal)));
+    // The heuristic of cell `i` at (x, y): octile, raised by the landmark bounds if any.
+    let heuristic = |i: usize, x: usize, y: usize| {
+        let o = octile(x.abs_diff(gx), y.abs_diff(gy));
+        match to_goal {
+            Some((l, g)) => o.max(l.bound(i, g)),
+            None => o,
+        }
+    };
+    let h0 = heuristic(start, start % w, start / w);
     ws.open.push(open_key(h0, h0, start as u32));
     let wi = w as isize;
     let offsets: [isize; 8] = MOVES.map(|(dx, dy, _)| dy * wi + dx);
@@ -369,10 +386,7 @@ pub fn search(
                     cost: node.cost,
                     meta: (node.meta & MOVE_BITS) | (k as u32) << DIR_SHIFT | reached,
                 };
-                let hn = octile(
-                    x.wrapping_add_signed(dx).abs_diff(gx),
-                    y.wrapping_add_signed(dy).abs_diff(gy),
-                );
+                let hn = heuristic(nb, x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
                 ws.open.push(open_key(g_new + hn, hn, nb as u32));
             }
         }
@@ -416,6 +430,7 @@ mod tests {
             min_clearance: 0.0,
             moves: None,
             id: None,
+            landmarks: None,
         };
         search(&grid, s.1 * w + s.0, g.1 * w + g.0, &mut Workspace::new(), None)
     }
@@ -519,6 +534,7 @@ mod tests {
             min_clearance: 2.0,
             moves: None,
             id: None,
+            landmarks: None,
         };
         let mut ws = Workspace::new();
         assert_eq!(search(&grid, 0, 3, &mut ws, None).unwrap().path, vec![0, 1, 2, 3]);
@@ -542,6 +558,7 @@ mod tests {
             min_clearance: 0.0,
             moves: None,
             id: None,
+            landmarks: None,
         };
         let stop = AtomicBool::new(true);
         // A heavy cost everywhere except nothing: make the search wide by pointing at a far goal.
@@ -574,6 +591,7 @@ mod tests {
             min_clearance: 0.0,
             moves: Some(&moves),
             id: None,
+            landmarks: None,
         };
         assert_eq!(
             search(&grid, 0, 5, &mut Workspace::new(), None),
@@ -581,9 +599,37 @@ mod tests {
                 cost: 6,
                 clearance: 6,
                 moves: 5,
+                landmarks: 6,
                 expected: 6
             })
         );
+        // A landmark table of another grid is refused the same way.
+        let free = vec![1.0f32; 4];
+        let small = SearchGrid {
+            width: 2,
+            height: 2,
+            cost: &free,
+            clearance: &free,
+            moves: None,
+            ..grid
+        };
+        let lm = Landmarks::build(&small, &precompute_moves(&small), 2).unwrap();
+        let cost = vec![1.0f32; 6];
+        let mismatched = SearchGrid {
+            cost: &cost,
+            clearance: &cost,
+            moves: None,
+            landmarks: Some(&lm),
+            ..grid
+        };
+        assert!(matches!(
+            search(&mismatched, 0, 5, &mut Workspace::new(), None),
+            Err(SearchError::SizeMismatch {
+                landmarks: 4,
+                expected: 6,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -650,6 +696,7 @@ mod tests {
             min_clearance: 0.0,
             moves: None,
             id,
+            landmarks: None,
         }
     }
 
@@ -711,7 +758,7 @@ mod tests {
             let special = [f32::NAN, f32::NEG_INFINITY, f32::INFINITY];
             let clearance: Vec<f32> = (0..n).map(|i| special.get(clear[i] as usize).copied().unwrap_or(clear[i] as f32 - 3.0)).collect();
             let min_clearance = if min_clearance == 200 { f32::NAN } else { min_clearance as f32 - 1.0 };
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance, moves: None, id: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance, moves: None, id: None, landmarks: None };
             let want: Vec<u8> = (0..n).map(|i| moves_reference(&grid, i)).collect();
             prop_assert_eq!(precompute_moves(&grid), want);
         }
@@ -731,7 +778,7 @@ mod tests {
             let n = w * h;
             let cost: Vec<f32> = (0..n).map(|i| if seed[i] == 0 { f32::INFINITY } else { 1.0 + seed[i] as f32 * 0.3 }).collect();
             let clearance: Vec<f32> = (0..n).map(|i| clear[i] as f32).collect();
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None, id: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: min_clearance as f32, moves: None, id: None, landmarks: None };
             let moves = precompute_moves(&grid);
             let fast = SearchGrid { moves: Some(&moves), id: Some(GridId::fresh()), ..grid };
             let (s, g) = (s % n, g % n);
@@ -751,7 +798,7 @@ mod tests {
             cost[s] = 1.0;
             cost[g] = 1.0;
             let clearance = vec![f32::INFINITY; w * h];
-            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None, id: None };
+            let grid = SearchGrid { width: w, height: h, cost: &cost, clearance: &clearance, min_clearance: 0.0, moves: None, id: None, landmarks: None };
             let r = search(&grid, s, g, &mut Workspace::new(), None);
             match (dijkstra(w, h, &cost, s, g), r) {
                 (None, Err(SearchError::NoPath { .. })) => {}

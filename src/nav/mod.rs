@@ -11,6 +11,7 @@ pub mod follower;
 pub mod geom;
 pub mod grid;
 pub mod grid_io;
+pub mod landmarks;
 pub mod localize;
 pub mod morp;
 pub mod obstacles;

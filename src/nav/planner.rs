@@ -45,6 +45,7 @@
 //! The result is never longer and its clearance is never lower than the grid path's.
 
 use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -53,6 +54,7 @@ use super::astar::{precompute_moves, search, GridId, SearchError, SearchGrid, Wo
 use super::distance::{DistanceField, DistanceMethod};
 use super::geom::Point2;
 use super::grid::{Cell, CellState, OccupancyGrid};
+use super::landmarks::{Landmarks, MAX_LANDMARKS};
 use crate::config::{check_range, ConfigError};
 
 /// What the planner does with unknown cells.
@@ -112,6 +114,10 @@ pub struct PlannerParams {
     /// Shorten the grid path by clearance-preserving string pulling.
     pub smooth: bool,
     pub distance_method: DistanceMethod,
+    /// Landmarks for the search's heuristic (`crate::nav::landmarks`), built once per planning
+    /// map; 0 for plain octile A*. Same paths and costs; on a building map a fraction of the
+    /// expansions, for `count + 1` floods of the map when it is prepared.
+    pub landmarks: usize,
 }
 
 impl Default for PlannerParams {
@@ -125,6 +131,7 @@ impl Default for PlannerParams {
             unknown_cost_factor: 3.0,
             smooth: true,
             distance_method: DistanceMethod::Edt,
+            landmarks: 4,
         }
     }
 }
@@ -135,6 +142,7 @@ impl PlannerParams {
         check_range("planner.distance_decay_m", self.distance_decay_m, 0.01, 50.0)?;
         check_range("planner.inflation_radius_m", self.inflation_radius_m, 0.0, 5.0)?;
         check_range("planner.unknown_cost_factor", self.unknown_cost_factor, 1.0, 1000.0)?;
+        check_range("planner.landmarks", self.landmarks as f64, 0.0, MAX_LANDMARKS as f64)?;
         Ok(())
     }
 }
@@ -195,6 +203,8 @@ pub struct PlanningMap {
     moves: Vec<u8>,
     /// Lets a reused workspace keep this map loaded (clones share it: same contents).
     grid_id: GridId,
+    /// The heuristic's landmark table (`params.landmarks` of them; shared by clones).
+    landmarks: Option<Arc<Landmarks>>,
 }
 
 fn obstacle_rule(policy: UnknownPolicy) -> impl Fn(CellState) -> bool {
@@ -234,7 +244,7 @@ impl PlanningMap {
             })
             .unzip();
         let lim = grid.limits();
-        let moves = precompute_moves(&SearchGrid {
+        let sg = SearchGrid {
             width: lim.width,
             height: lim.height,
             cost: &cost,
@@ -242,7 +252,10 @@ impl PlanningMap {
             min_clearance: (params.inflation_radius_m / lim.resolution_m) as f32,
             moves: None,
             id: None,
-        });
+            landmarks: None,
+        };
+        let moves = precompute_moves(&sg);
+        let landmarks = Landmarks::build(&sg, &moves, params.landmarks).map(Arc::new);
         Self {
             grid,
             field,
@@ -251,6 +264,7 @@ impl PlanningMap {
             clearance_cells,
             moves,
             grid_id: GridId::fresh(),
+            landmarks,
         }
     }
 
@@ -274,6 +288,10 @@ impl PlanningMap {
     }
     pub fn params(&self) -> &PlannerParams {
         &self.params
+    }
+    /// The heuristic's landmark table, when `params.landmarks > 0` and the map has free cells.
+    pub fn landmarks(&self) -> Option<&Landmarks> {
+        self.landmarks.as_deref()
     }
 
     /// Clearance of a cell in meters (distance to the nearest obstacle cell's edge).
@@ -364,6 +382,7 @@ impl PlanningMap {
             min_clearance: minc,
             moves: Some(&self.moves),
             id: Some(self.grid_id),
+            landmarks: self.landmarks.as_deref(),
         };
         let found = search(&sg, si, gi, ws, cancel).map_err(|e| match e {
             SearchError::NoPath { expansions } => PlanError::NoPath { expansions },
