@@ -161,7 +161,12 @@ fn to_cell(map: &LoadedMap, xy: (f64, f64), cells: bool, what: &str) -> anyhow::
 /// Runs the query. `Ok` with `found == false` when planning failed (the report carries the
 /// error); `Err` for bad arguments or an unreadable map.
 pub fn execute(args: &PlanArgs, cfg: &crate::config::Config) -> anyhow::Result<(PlanReport, Option<Plan>)> {
-    let params = params_from(args, cfg)?;
+    // One query never pays back a landmark table (a few floods of the map); `bench planning
+    // plan` times the planner with one.
+    let params = PlannerParams {
+        landmarks: 0,
+        ..params_from(args, cfg)?
+    };
     let map = load_map(&args.map)?;
     let start = to_cell(&map, args.start, args.cells, "start")?;
     let goal = to_cell(&map, args.goal, args.cells, "goal")?;

@@ -31,6 +31,9 @@
 //! 325 676 safe cells), the corner-to-corner query expands 227 510 cells with the default
 //! weight 3 against 149 705 with weight 0: 1.5x, where an unbounded term would approach the
 //! Dijkstra flood of every reachable cell. (Measured with `dpoom bench planning plan`.)
+//! The octile distance still ignores walls; with `PlannerParams::landmarks` (default 4) a
+//! map keeps landmark lower bounds (`crate::nav::landmarks`) that follow them: the same query
+//! then expands 65 612 cells, with the same cost.
 //!
 //! # Clearance and inflation
 //! The distance field is measured between cell centres; a cell's clearance is taken as
