@@ -22,7 +22,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::app::localize_sim::{run_localize_sim, LocalizeSimOptions};
 use crate::app::maps::{save_map_server, ImageFormat};
-use crate::app::slam_sim::run_slam_sim;
+use crate::app::slam_sim::run_slam_sim_dump;
 use crate::config::Config;
 use crate::nav::slam::carmen::{laser_params, map_carmen_log, parse_carmen, LaserSetup};
 use crate::nav::slam::export::{encode_ply, encode_trajectory};
@@ -63,6 +63,9 @@ pub struct SlamArgs {
     /// Teleport the simulated robot at this time, seconds (`--localize`).
     #[arg(long, value_name = "S")]
     pub kidnap_at: Option<f64>,
+    /// Write the `--sim` pose graph with ground truth (nodes, edges, offered closures) as JSON.
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    pub dump_graph: Option<PathBuf>,
     /// Output: the per-scan trajectory (CARMEN) or the optimised graph (g2o).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -217,7 +220,11 @@ fn sim_config(args: &SlamArgs, cfg: &Config) -> Result<Config> {
 
 fn run_sim(args: &SlamArgs, world: &str, cfg: &Config) -> Result<()> {
     let cfg = sim_config(args, cfg)?;
-    let report = run_slam_sim(&cfg, world, args.duration_s)?;
+    let (report, dump) = run_slam_sim_dump(&cfg, world, args.duration_s)?;
+    if let Some(path) = &args.dump_graph {
+        std::fs::write(path, serde_json::to_string(&dump)?)
+            .with_context(|| format!("writing the graph dump {}", path.display()))?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());

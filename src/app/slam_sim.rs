@@ -63,6 +63,88 @@ pub struct SimSlamReport {
     pub map: MapAgreement,
     pub frame_time_ms: TimeStats,
     pub loop_search_time_ms: TimeStats,
+    /// Closures labelled against the ground truth.
+    pub closure_truth: ClosureTruth,
+}
+
+/// Closures offered to the graph, labelled true or false by the ground truth: a closure is
+/// false when its measured `anchor_from_node` is off the true one by more than
+/// [`FALSE_CLOSURE_M`] or [`FALSE_CLOSURE_RAD`].
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct ClosureTruth {
+    /// Active in the final graph.
+    pub kept_true: usize,
+    pub kept_false: usize,
+    /// Added, then switched off by the optimiser's consistency check.
+    pub pruned_true: usize,
+    pub pruned_false: usize,
+    /// Refused before reaching the graph (the drift gate).
+    pub gated_true: usize,
+    pub gated_false: usize,
+    /// RMS translation error of the kept closures' measurements against the truth, meters.
+    pub kept_rms_error_m: f64,
+}
+
+/// A closure off the truth by more than this is false, meters.
+pub const FALSE_CLOSURE_M: f64 = 0.1;
+/// A closure off the truth by more than this is false, radians.
+pub const FALSE_CLOSURE_RAD: f64 = 0.05;
+
+/// One keyframe of the graph dump: its frame, true, odometry and optimised poses.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DumpNode {
+    pub frame: usize,
+    pub stamp_s: f64,
+    pub truth: [f64; 3],
+    pub odom: [f64; 3],
+    pub estimate: [f64; 3],
+}
+
+/// One edge of the graph dump with its measurement, the true relative pose and the chi² at the
+/// final estimate.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DumpEdge {
+    pub closure: bool,
+    pub from: usize,
+    pub to: usize,
+    pub active: bool,
+    pub chi2: f64,
+    pub measured: [f64; 3],
+    pub truth: [f64; 3],
+    pub odom: [f64; 3],
+}
+
+/// A closure offered to [`SlamSystem::accept_closure`] and what became of it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DumpOffer {
+    pub node: usize,
+    pub anchor: usize,
+    pub score: f64,
+    pub gated: bool,
+    pub error_m: f64,
+    pub error_rad: f64,
+}
+
+/// Everything needed to tell true closures from false ones after a run (`--dump-graph`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct GraphDump {
+    pub nodes: Vec<DumpNode>,
+    pub edges: Vec<DumpEdge>,
+    pub offers: Vec<DumpOffer>,
+}
+
+fn arr(p: &Pose2) -> [f64; 3] {
+    [p.x_m, p.y_m, p.yaw_rad]
+}
+
+/// (translation, |yaw|) difference of two relative poses.
+fn rel_error(measured: &Pose2, truth: &Pose2) -> (f64, f64) {
+    let d = truth.between(measured);
+    (d.x_m.hypot(d.y_m), d.yaw_rad.abs())
+}
+
+fn is_false(err: (f64, f64)) -> bool {
+    err.0 > FALSE_CLOSURE_M || err.1 > FALSE_CLOSURE_RAD
 }
 
 /// The estimated map against the true one.
@@ -327,6 +409,11 @@ impl TourDriver {
 /// Drives the seeded tour in `world_spec` for `duration_s` simulated seconds with SLAM running
 /// on every frame, and grades it. `cfg.sim.seed` seeds the world, route and noise.
 pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<SimSlamReport> {
+    run_slam_sim_dump(cfg, world_spec, duration_s).map(|(r, _)| r)
+}
+
+/// [`run_slam_sim`] and the truth-labelled pose graph.
+pub fn run_slam_sim_dump(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<(SimSlamReport, GraphDump)> {
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 24.0 * 3600.0) {
         bail!("--duration-s {duration_s} must be a positive number of seconds (at most a day)");
     }
@@ -345,6 +432,10 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
     let (mut truth, mut odom) = (Vec::new(), Vec::new());
     let mut path_length_m = 0.0;
     let mut last_true = sim.true_pose();
+    // The frame each keyframe came from, and every closure offered with its truth label.
+    let mut kf_frame: Vec<usize> = Vec::new();
+    let mut offers: Vec<DumpOffer> = Vec::new();
+    let mut stamps = Vec::new();
     while sim.next_frame_time_s() <= duration_s {
         sim.run_until(sim.next_frame_time_s())?;
         let here = sim.true_pose();
@@ -361,17 +452,32 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
         }
         let Some(frame) = sim.poll_frame()? else { continue };
         let t0 = Instant::now();
-        slam.push_depth_frame(&frame)?;
+        let out = slam.push_depth_frame(&frame)?;
         frame_s.push(t0.elapsed().as_secs_f64());
+        if let Some(k) = out.keyframe {
+            debug_assert_eq!(k, kf_frame.len());
+            kf_frame.push(truth.len());
+        }
         truth.push(here);
         odom.push(slam.odom_pose());
+        stamps.push(frame.stamp_s);
         let jobs = slam.take_loop_jobs();
         if !jobs.is_empty() {
             let t0 = Instant::now();
             let found: Vec<_> = jobs.iter().filter_map(|j| closer.search(j)).collect();
             loop_s.push(t0.elapsed().as_secs_f64());
             for c in found {
-                slam.accept_closure(c)?;
+                let verdict = slam.accept_closure(c)?;
+                let t = truth[kf_frame[c.anchor_node]].between(&truth[kf_frame[c.node]]);
+                let (error_m, error_rad) = rel_error(&c.anchor_from_node, &t);
+                offers.push(DumpOffer {
+                    node: c.node,
+                    anchor: c.anchor_node,
+                    score: c.score,
+                    gated: matches!(verdict, crate::nav::slam::ClosureVerdict::Implausible { .. }),
+                    error_m,
+                    error_rad,
+                });
             }
         }
         tour.drive(&mut sim, &here, frame.stamp_s)?;
@@ -389,7 +495,9 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
     let (odometry_ate_rmse_m, _, _, _) = ate(&odom, &truth);
     let map = map_agreement(slam.occupancy_grid(), &truth_map, &align, 0.1);
     let (closures_accepted, closures_rejected) = slam.closure_counts();
-    Ok(SimSlamReport {
+    let dump = graph_dump(&slam, &kf_frame, &truth, &odom, &stamps, offers);
+    let closure_truth = grade_closures(&dump);
+    let report = SimSlamReport {
         world: world_spec.to_string(),
         seed,
         duration_s,
@@ -409,7 +517,80 @@ pub fn run_slam_sim(cfg: &Config, world_spec: &str, duration_s: f64) -> Result<S
         map,
         frame_time_ms: TimeStats::from_seconds(frame_s),
         loop_search_time_ms: TimeStats::from_seconds(loop_s),
-    })
+        closure_truth,
+    };
+    Ok((report, dump))
+}
+
+fn graph_dump(
+    slam: &SlamSystem,
+    kf_frame: &[usize],
+    truth: &[Pose2],
+    odom: &[Pose2],
+    stamps: &[f64],
+    offers: Vec<DumpOffer>,
+) -> GraphDump {
+    let g = slam.graph();
+    let nodes = kf_frame
+        .iter()
+        .zip(&g.poses)
+        .map(|(&f, p)| DumpNode {
+            frame: f,
+            stamp_s: stamps[f],
+            truth: arr(&truth[f]),
+            odom: arr(&odom[f]),
+            estimate: arr(p),
+        })
+        .collect();
+    let edges = g
+        .edges
+        .iter()
+        .map(|e| {
+            let (a, b) = (kf_frame[e.from], kf_frame[e.to]);
+            DumpEdge {
+                closure: e.kind == crate::nav::slam::EdgeKind::LoopClosure,
+                from: e.from,
+                to: e.to,
+                active: e.active,
+                chi2: g.edge_chi2(e),
+                measured: arr(&e.measurement),
+                truth: arr(&truth[a].between(&truth[b])),
+                odom: arr(&odom[a].between(&odom[b])),
+            }
+        })
+        .collect();
+    GraphDump { nodes, edges, offers }
+}
+
+fn grade_closures(d: &GraphDump) -> ClosureTruth {
+    let mut t = ClosureTruth::default();
+    let pose = |a: &[f64; 3]| Pose2::new(a[0], a[1], a[2]);
+    let mut sq = 0.0;
+    for e in d.edges.iter().filter(|e| e.closure) {
+        let err = rel_error(&pose(&e.measured), &pose(&e.truth));
+        let f = is_false(err);
+        match (e.active, f) {
+            (true, false) => t.kept_true += 1,
+            (true, true) => t.kept_false += 1,
+            (false, false) => t.pruned_true += 1,
+            (false, true) => t.pruned_false += 1,
+        }
+        if e.active {
+            sq += err.0 * err.0;
+        }
+    }
+    for o in d.offers.iter().filter(|o| o.gated) {
+        if is_false((o.error_m, o.error_rad)) {
+            t.gated_false += 1;
+        } else {
+            t.gated_true += 1;
+        }
+    }
+    let kept = t.kept_true + t.kept_false;
+    if kept > 0 {
+        t.kept_rms_error_m = (sq / kept as f64).sqrt();
+    }
+    t
 }
 
 #[cfg(test)]

@@ -29,6 +29,7 @@ fn args() -> SlamArgs {
         trials: 1,
         kidnap_at: None,
         out: None,
+        dump_graph: None,
         map: None,
         max_range_m: 20.0,
         robust: false,
