@@ -52,20 +52,26 @@ fn bench(c: &mut Criterion) {
         b.iter(|| scanner.scan(&image, &intr, &mount))
     });
 
-    let mut sys = SlamSystem::new(params, WheelGeometry::from_robot(&cfg.robot)).expect("default params are valid");
-    let frame = DepthFrame {
-        stamp_s: 0.0,
-        image,
-        intrinsics: intr,
-        mount,
-    };
-    // One keyframe builds the submap; the timed frames then only track against it.
-    let scan = VirtualScanner::new(sys.params().scan.clone()).scan(&frame.image, &intr, &mount);
-    sys.push_scan(0.0, Pose2::IDENTITY, scan)
-        .expect("synthetic scans are valid");
-    c.bench_function("frame_loop_848x480", |b| {
-        b.iter(|| sys.push_depth_frame(&frame).expect("frame"))
-    });
+    // The default frame loop tracks on odometry; the matched one is what a laser log runs
+    // (and the worst case of the robot's frame loop).
+    for (name, track_with_scan_matching) in [("frame_loop_848x480", false), ("frame_loop_848x480_matched", true)] {
+        let p = SlamParams {
+            track_with_scan_matching,
+            ..params.clone()
+        };
+        let mut sys = SlamSystem::new(p, WheelGeometry::from_robot(&cfg.robot)).expect("default params are valid");
+        let frame = DepthFrame {
+            stamp_s: 0.0,
+            image: image.clone(),
+            intrinsics: intr,
+            mount,
+        };
+        // One keyframe builds the submap; the timed frames then only track against it.
+        let scan = VirtualScanner::new(sys.params().scan.clone()).scan(&frame.image, &intr, &mount);
+        sys.push_scan(0.0, Pose2::IDENTITY, scan)
+            .expect("synthetic scans are valid");
+        c.bench_function(name, |b| b.iter(|| sys.push_depth_frame(&frame).expect("frame")));
+    }
 }
 
 criterion_group!(benches, bench);

@@ -166,6 +166,10 @@ impl Default for LaserSetup {
 pub fn laser_params(base: &SlamParams, laser: &LaserSetup) -> SlamParams {
     let mut p = base.clone();
     p.inline_loop_closure = true;
+    // A dataset's odometry is poor: track with the matcher, whose motion the edges then carry.
+    p.track_with_scan_matching = true;
+    p.odometry_sigma_xy_m = 0.02;
+    p.odometry_sigma_yaw_rad = 0.01;
     p.matcher.angular_step_range_m = laser.max_range_m.min(10.0);
     // the laser's whole range, less the same margin the depth scan keeps
     p.match_max_range_m = (laser.max_range_m - (base.scan.max_range_m - base.match_max_range_m)).max(0.5);

@@ -249,6 +249,28 @@ impl LogOddsGrid {
         self.observed[i].then(|| probability_of(self.log_odds[i]) as f64)
     }
 
+    /// Whether every cell within `margin_cells` (a square) of the one holding `p` has been
+    /// observed (hit or crossed by a beam). `false` outside the grid.
+    pub fn is_observed_around(&self, p: Point2<f64>, margin_cells: usize) -> bool {
+        let lim = self.limits();
+        let Some(c) = lim.cell_of(p) else {
+            return false;
+        };
+        let m = margin_cells as i64;
+        for dr in -m..=m {
+            for dc in -m..=m {
+                let (col, row) = (c.col as i64 + dc, c.row as i64 + dr);
+                if col < 0 || row < 0 || col >= lim.width as i64 || row >= lim.height as i64 {
+                    return false;
+                }
+                if !self.observed[row as usize * lim.width + col as usize] {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
     /// Grows the grid (keeping cells aligned to the resolution) so it contains both corners.
     fn ensure_contains(&mut self, min: Point2<f64>, max: Point2<f64>) {
         let lim = *self.limits();
@@ -493,5 +515,29 @@ mod tests {
         let hit2 = lim2.cell_of(Point2::new(1.0, 0.02)).unwrap();
         assert!(g.probability(hit2).unwrap() > 0.9);
         assert!(g.match_grid().nearest(Point2::new(1.0, 0.02)) > 0.9);
+    }
+
+    #[test]
+    fn observed_around_is_true_only_where_beams_reached() {
+        let mut g = LogOddsGrid::new(&GridParams::default());
+        assert!(!g.is_observed_around(Point2::new(0.0, 0.0), 0), "empty grid");
+        // a fan of beams along +x hitting a wall at x = 2 m, y in [-0.5, 0.5]
+        let hits: Vec<Point2<f64>> = (-50..=50).map(|k| Point2::new(2.0, k as f64 * 0.01)).collect();
+        g.insert_scan(
+            &Pose2::IDENTITY,
+            &Scan {
+                origin_m: Point2::new(0.0, 0.0),
+                hits,
+                misses: vec![],
+            },
+        );
+        assert!(g.is_observed_around(Point2::new(1.0, 0.0), 1), "crossed by beams");
+        assert!(g.is_observed_around(Point2::new(2.0, 0.0), 0), "the wall");
+        // behind the wall and beside the fan nothing was seen
+        assert!(!g.is_observed_around(Point2::new(2.5, 0.0), 0));
+        assert!(!g.is_observed_around(Point2::new(1.0, 2.0), 0));
+        // the wall cell itself is observed, but not the cell behind it: a margin excludes it
+        assert!(!g.is_observed_around(Point2::new(2.0, 0.0), 2));
+        assert!(!g.is_observed_around(Point2::new(f64::NAN, 0.0), 0));
     }
 }

@@ -5,11 +5,13 @@
 //! calls (or [`push_scan`](SlamSystem::push_scan) for a laser with its own odometry, as the
 //! CARMEN front door does). Per scan:
 //!
-//! 1. predict `map_from_base = map_from_odom ∘ odom_from_base`;
-//! 2. match the scan against the oldest active submap around the prediction
-//!    ([`match_scan`]); the result updates `map_from_odom`;
+//! 1. predict the pose in the local frame, `local_from_base = local_from_odom ∘ odom_from_base`;
+//! 2. with `track_with_scan_matching` (laser logs; off for the robot, whose odometry is better
+//!    than the matcher), match the scan against the oldest active submap around the
+//!    prediction ([`match_scan`], scoring only points on observed cells); the result updates
+//!    `local_from_odom`;
 //! 3. if the robot moved `keyframe_distance_m` or turned `keyframe_angle_rad` since the last
-//!    keyframe, add a pose-graph node with an odometry edge (the matched relative motion), insert
+//!    keyframe, add a pose-graph node with an odometry edge (the local relative motion), insert
 //!    the scan into the active submaps (two overlapping ones, Cartographer-style: a submap is
 //!    started when the current one is half full and finished when full), and queue
 //!    loop-closure jobs against finished submaps near the node.
@@ -18,11 +20,16 @@
 //! [`LoopCloser::search`] on a worker thread, results back through [`accept_closure`]), or
 //! inline when `inline_loop_closure` is set. An accepted closure is gated against the graph's
 //! estimate, added as a robust edge, and every `optimize_every_n_closures` the graph is
-//! optimised with outlier rejection; the tracking frame is then shifted by the newest
-//! keyframe's correction and the grid, rebuilt lazily from the optimised poses, no longer
-//! matches the stale one ([`occupancy_grid`] rebuilds it).
+//! optimised with outlier rejection; `map_from_local` then follows the newest keyframe, and
+//! the grid, rebuilt lazily from the optimised poses, no longer matches the stale one
+//! ([`occupancy_grid`] rebuilds it).
 //!
-//! Submaps are rigidly attached to their anchor node, so they follow the optimisation.
+//! Submaps are built and matched in the local frame (Cartographer's local trajectory), which
+//! the optimiser never moves, so a submap's content stays consistent while it is filled;
+//! finished, it is rigidly attached to its anchor node and follows the optimisation. (When
+//! scans were inserted relative to the anchor's optimised pose, an optimisation while a
+//! submap was active moved the anchor and the newest keyframe by different corrections, and
+//! the submap's later scans were inserted out of register with its earlier ones.)
 //!
 //! [`take_loop_jobs`]: SlamSystem::take_loop_jobs
 //! [`accept_closure`]: SlamSystem::accept_closure
@@ -62,7 +69,17 @@ pub struct SlamParams {
     pub keyframe_angle_rad: f64,
     /// Keyframes per submap.
     pub submap_keyframes: usize,
-    /// Standard deviations of the edge between consecutive keyframes.
+    /// Match every scan against the active submap to correct the odometry. Off for the DPoom
+    /// robot: its wheels and gyro drift 0.15 % in length and 1 mrad in yaw per 0.15 m
+    /// keyframe (measured against the simulator's truth on the building tour), while the
+    /// matcher's relative motion was off by 3 cm RMS per keyframe (up to 25 cm along
+    /// corridors, where the scan constrains nothing lengthwise), which bent the submaps and
+    /// made the loop closures against them wrong. On for laser logs, whose odometry is the
+    /// dataset's own ([`super::carmen::laser_params`]).
+    pub track_with_scan_matching: bool,
+    /// Standard deviations of the edge between consecutive keyframes. The defaults fit the
+    /// odometry (RMS errors per keyframe edge on the building tour: 1.5 mm, 2.7 mrad); with
+    /// `track_with_scan_matching` the edge is the matched motion and needs about 0.02 / 0.01.
     pub odometry_sigma_xy_m: f64,
     pub odometry_sigma_yaw_rad: f64,
     /// Optimise the graph after this many accepted closures.
@@ -76,6 +93,14 @@ pub struct SlamParams {
     /// but made loop closure on the synthetic loop worse (fewer points per closure), so the
     /// default keeps every hit.
     pub match_max_range_m: f64,
+    /// Frame-loop matching scores only the points that land, at the prediction, on cells of
+    /// the submap observed `match_observed_margin_cells` cells around (`false`: every point).
+    /// A point beyond the
+    /// submap's mapped edge reads like free space however right the pose is, so it pulls the
+    /// scan back toward the mapped part; along a corridor nothing pulls the other way and the
+    /// tracking fell 2-25 cm short per 0.15 m keyframe (seed 2 of the building tour).
+    pub match_observed_only: bool,
+    pub match_observed_margin_cells: usize,
     /// Voxel edge of keyframe clouds and of the 3D map, meters.
     pub cloud_voxel_m: f64,
     /// Run loop-closure searches inside `push_*` (offline use) instead of handing them out.
@@ -97,11 +122,14 @@ impl Default for SlamParams {
             // 1.1 deg/m yaw odometry error): 40 gave 0.11 m ATE over one lap, 30 gave 0.05 m;
             // a submap that lives long keeps more of the early drift baked into its cells.
             submap_keyframes: 30,
-            odometry_sigma_xy_m: 0.02,
-            odometry_sigma_yaw_rad: 0.01,
+            track_with_scan_matching: false,
+            odometry_sigma_xy_m: 0.005,
+            odometry_sigma_yaw_rad: 0.003,
             optimize_every_n_closures: 3,
             hit_spacing_m: 0.03,
             match_max_range_m: 4.0,
+            match_observed_only: true,
+            match_observed_margin_cells: 1,
             cloud_voxel_m: 0.05,
             inline_loop_closure: false,
         }
@@ -135,6 +163,12 @@ impl SlamParams {
         check_range("slam.hit_spacing_m", self.hit_spacing_m, 0.0, 1.0)?;
         check_range("slam.match_max_range_m", self.match_max_range_m, 0.1, 1000.0)?;
         check_range("slam.cloud_voxel_m", self.cloud_voxel_m, 0.005, 1.0)?;
+        check_count(
+            "slam.match_observed_margin_cells",
+            self.match_observed_margin_cells,
+            0,
+            100,
+        )?;
         Ok(())
     }
 }
@@ -169,6 +203,8 @@ struct Node {
     cloud: Vec<[f32; 3]>,
     /// Path length from the first keyframe, meters.
     travelled_m: f64,
+    /// The pose in the local frame (tracking only, never moved by the optimiser).
+    local_pose: Pose2,
 }
 
 #[derive(Debug, Clone)]
@@ -196,9 +232,14 @@ pub struct SlamSystem {
     nodes: Vec<Node>,
     submaps: Vec<Submap>,
     active: Vec<usize>,
-    map_from_odom: Pose2,
+    /// Tracking: odometry corrected by scan matching only. Submaps are built and matched in
+    /// this frame, so optimising the graph never changes a submap's content half way.
+    local_from_odom: Pose2,
+    /// Where the local frame sits in the map, from the newest keyframe's optimised pose.
+    map_from_local: Pose2,
     /// Set on resume: the first scan's `map_from_base`.
     start_pose: Option<Pose2>,
+    /// The newest keyframe and its local pose.
     last_keyframe: Option<(usize, Pose2)>,
     scan_log: Vec<ScanRecord>,
     pending_jobs: Vec<LoopJob>,
@@ -224,7 +265,8 @@ impl SlamSystem {
             nodes: Vec::new(),
             submaps: Vec::new(),
             active: Vec::new(),
-            map_from_odom: Pose2::IDENTITY,
+            local_from_odom: Pose2::IDENTITY,
+            map_from_local: Pose2::IDENTITY,
             start_pose: None,
             last_keyframe: None,
             scan_log: Vec::new(),
@@ -264,6 +306,7 @@ impl SlamSystem {
                 scan: Arc::new(kf.scan),
                 cloud: kf.cloud,
                 travelled_m: travelled,
+                local_pose: s.graph.poses[k],
             });
         }
         let size = s.params.submap_keyframes;
@@ -332,9 +375,10 @@ impl SlamSystem {
     /// One scan (in `base_link`) with the odometry pose `odom_from_base` at its time.
     pub fn push_scan(&mut self, stamp_s: f64, odom_from_base: Pose2, scan: Scan) -> Result<FrameOutcome, SlamError> {
         if let Some(start) = self.start_pose.take() {
-            self.map_from_odom = start.compose(&odom_from_base.inverse());
+            self.local_from_odom = start.compose(&odom_from_base.inverse());
+            self.map_from_local = Pose2::IDENTITY;
         }
-        let prediction = self.map_from_odom.compose(&odom_from_base);
+        let prediction = self.local_from_odom.compose(&odom_from_base);
         let max2 = self.params.match_max_range_m.powi(2);
         let points: Vec<Point2<f64>> = scan
             .thinned_hits(self.params.hit_spacing_m)
@@ -343,21 +387,32 @@ impl SlamSystem {
             .collect();
         let points = Arc::new(points);
         let (mut estimate, mut matched, mut score) = (prediction, false, 0.0);
-        if let Some(&sm) = self.active.first() {
-            let anchor = self.graph.poses[self.submaps[sm].anchor];
+        let tracked = self
+            .params
+            .track_with_scan_matching
+            .then(|| self.active.first().copied())
+            .flatten();
+        if let Some(sm) = tracked {
+            let anchor = self.nodes[self.submaps[sm].anchor].local_pose;
             let initial = anchor.between(&prediction);
-            if let Some(r) = match_scan(
-                self.submaps[sm].grid.match_grid(),
-                &points,
-                &initial,
-                &self.params.matcher,
-            ) {
+            let grid = &self.submaps[sm].grid;
+            let m = self.params.match_observed_margin_cells;
+            let known: Vec<Point2<f64>> = if self.params.match_observed_only {
+                points
+                    .iter()
+                    .filter(|p| grid.is_observed_around(initial.transform_point(**p), m))
+                    .copied()
+                    .collect()
+            } else {
+                points.to_vec()
+            };
+            if let Some(r) = match_scan(grid.match_grid(), &known, &initial, &self.params.matcher) {
                 estimate = anchor.compose(&r.pose);
                 matched = true;
                 score = r.score;
             }
         }
-        self.map_from_odom = estimate.compose(&odom_from_base.inverse());
+        self.local_from_odom = estimate.compose(&odom_from_base.inverse());
         let is_keyframe = match self.last_keyframe {
             None => true,
             Some((_, kf)) => {
@@ -366,7 +421,7 @@ impl SlamSystem {
             }
         };
         let mut out = FrameOutcome {
-            map_from_base: estimate,
+            map_from_base: self.map_from_local.compose(&estimate),
             matched,
             score,
             keyframe: None,
@@ -406,16 +461,16 @@ impl SlamSystem {
             }
             self.closer = Some(closer);
             result?;
-            out.map_from_base = self.map_from_odom.compose(&odom_from_base);
+            out.map_from_base = self.map_from_odom().compose(&odom_from_base);
         }
         Ok(out)
     }
 
     fn add_keyframe(&mut self, stamp_s: f64, estimate: Pose2, scan: Scan, points: Arc<Vec<Point2<f64>>>) -> usize {
         let (idx, travelled_m) = match self.last_keyframe {
-            Some((prev, prev_pose)) => {
-                let rel = prev_pose.between(&estimate);
-                let i = self.graph.add_node(estimate);
+            Some((prev, prev_local)) => {
+                let rel = prev_local.between(&estimate);
+                let i = self.graph.add_node(self.graph.poses[prev].compose(&rel));
                 self.graph.add_edge(Edge::with_sigmas(
                     prev,
                     i,
@@ -426,7 +481,7 @@ impl SlamSystem {
                 ));
                 (i, self.nodes[prev].travelled_m + rel.position().coords.norm())
             }
-            None => (self.graph.add_node(estimate), 0.0),
+            None => (self.graph.add_node(self.map_from_local.compose(&estimate)), 0.0),
         };
         let scan = Arc::new(scan);
         self.nodes.push(Node {
@@ -434,11 +489,12 @@ impl SlamSystem {
             scan: scan.clone(),
             cloud: Vec::new(),
             travelled_m,
+            local_pose: estimate,
         });
         self.last_keyframe = Some((idx, estimate));
         self.map_cache = None;
         for &sm in &self.active {
-            let anchor = self.graph.poses[self.submaps[sm].anchor];
+            let anchor = self.nodes[self.submaps[sm].anchor].local_pose;
             let s = &mut self.submaps[sm];
             s.grid.insert_scan(&anchor.between(&estimate), &scan);
             s.inserted += 1;
@@ -550,11 +606,8 @@ impl SlamSystem {
         self.closures_rejected += rejected.len();
         self.closures_accepted -= rejected.len().min(self.closures_accepted);
         self.closures_since_optimize = 0;
-        if let Some((kf, old)) = self.last_keyframe {
-            let new = self.graph.poses[kf];
-            let correction = new.compose(&old.inverse());
-            self.map_from_odom = correction.compose(&self.map_from_odom);
-            self.last_keyframe = Some((kf, new));
+        if let Some((kf, local)) = self.last_keyframe {
+            self.map_from_local = self.graph.poses[kf].compose(&local.inverse());
         }
         self.map_cache = None;
         self.last_report = Some(report);
@@ -592,7 +645,7 @@ impl SlamSystem {
 
     /// The current `map_from_odom`.
     pub fn map_from_odom(&self) -> Pose2 {
-        self.map_from_odom
+        self.map_from_local.compose(&self.local_from_odom)
     }
 
     /// Every scan's pose (`map_from_base`) at the current graph estimate, in arrival order.
@@ -705,8 +758,12 @@ mod tests {
     /// 85 deg virtual scan (what the depth front end yields). Returns (system, truth).
     fn run(loop_closure: bool, laps: usize) -> (SlamSystem, Vec<Pose2>) {
         let truth = path(0.05, laps);
+        // This odometry is poor (3 % scale error): track with the matcher, as for a laser log.
         let mut params = SlamParams {
             inline_loop_closure: loop_closure,
+            track_with_scan_matching: true,
+            odometry_sigma_xy_m: 0.02,
+            odometry_sigma_yaw_rad: 0.01,
             ..Default::default()
         };
         // The drift here stays under a meter; a narrower window keeps the test fast.
