@@ -224,7 +224,6 @@ const SIM_TEST_ATE_BOUND_M: f64 = 0.05;
 /// `dpoom slam --sim building`: a short seeded tour of the procedural building with rendered
 /// depth (424x240 to keep the test quick), wheel ticks and gyro with the default noise.
 #[test]
-#[ignore = "fails its bars: ATE 0.061 m (bound 0.05; odometry alone 0.017 m) and 83% of mapped occupied cells near a wall (bound 95%) over 40 s; runs in 10 s in the dev profile with `cargo test --test suite slam_cli -- --ignored`"]
 fn sim_tour_of_the_building_is_tracked_and_mapped() {
     let mut cfg = Config::default();
     cfg.camera.width_px = 424;

@@ -98,7 +98,9 @@ pub struct SlamParams {
     /// A point beyond the
     /// submap's mapped edge reads like free space however right the pose is, so it pulls the
     /// scan back toward the mapped part; along a corridor nothing pulls the other way and the
-    /// tracking fell 2-25 cm short per 0.15 m keyframe (seed 2 of the building tour).
+    /// tracking fell 2-25 cm short per 0.15 m keyframe (seed 2 of the building tour). Off by
+    /// default: on, seed 2 tracked with matching went from 0.44 to 1.79 m ATE (a few long
+    /// stalls with few points left) and the synthetic two-lap loop test from 0.064 to 0.745 m.
     pub match_observed_only: bool,
     pub match_observed_margin_cells: usize,
     /// Voxel edge of keyframe clouds and of the 3D map, meters.
@@ -128,7 +130,7 @@ impl Default for SlamParams {
             optimize_every_n_closures: 3,
             hit_spacing_m: 0.03,
             match_max_range_m: 4.0,
-            match_observed_only: true,
+            match_observed_only: false,
             match_observed_margin_cells: 1,
             cloud_voxel_m: 0.05,
             inline_loop_closure: false,
@@ -815,7 +817,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "known failure: tracking is fixed (one-lap open-loop ATE 0.66 -> 0.05-0.1 m) but loop closure leaves 0.076 m on two laps against the 0.05 m bar; see the slam2 report"]
+    #[ignore = "known failure: tracking with scan matching (this odometry has a 3 % scale error), loop closure leaves 0.064 m on two laps (open loop 0.045 m) against the 0.05 m bar; see the slam2 report"]
     fn scan_matching_beats_odometry_and_loop_closure_tightens_the_map() {
         let (open, truth) = run(false, 2);
         let open_ate = ate(&open, &truth);
@@ -953,7 +955,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "known failure: with perfect wheels the estimate falls 13-23 cm short over 1.5 m with only one wall in view (points past the submap's edge pull it back); see the slam2 report"]
+    #[ignore = "known failure with track_with_scan_matching (it asserts a match; the default tracks on odometry): with perfect wheels the estimate falls 13-23 cm short over 1.5 m with only one wall in view (points past the submap's edge pull it back); see the slam2 report"]
     fn depth_frames_wheels_and_gyro_drive_the_whole_pipeline() {
         let intr = Intrinsics::from_fov(212, 120, 85.2f64.to_radians(), 58f64.to_radians());
         let mount = CameraMount {
@@ -964,7 +966,11 @@ mod tests {
         };
         let robot = RobotConfig::default();
         let geom = WheelGeometry::from_robot(&robot);
-        let mut sys = SlamSystem::new(SlamParams::default(), geom).unwrap();
+        let params = SlamParams {
+            track_with_scan_matching: true,
+            ..Default::default()
+        };
+        let mut sys = SlamSystem::new(params.clone(), geom).unwrap();
         // Drive straight 1.5 m along +x from (-2, -1.5) at 0.25 m/s, 10 Hz frames.
         let start = Pose2::new(-2.0, -1.5, 0.0);
         let tpm = robot.ticks_per_rev / (std::f64::consts::PI * robot.wheel_diameter_m);
@@ -1006,7 +1012,7 @@ mod tests {
         let saved = sys.save_session();
         let text = saved.to_json();
         let back = SavedSession::from_json(&text, "mem").unwrap();
-        let mut resumed = SlamSystem::resume(SlamParams::default(), geom, back, None).unwrap();
+        let mut resumed = SlamSystem::resume(params, geom, back, None).unwrap();
         assert_eq!(resumed.graph(), sys.graph());
         let truth = start.compose(&Pose2::new(1.5, 0.0, 0.0));
         let frame = DepthFrame {
