@@ -8,8 +8,8 @@
 //! 1. predict the pose in the local frame, `local_from_base = local_from_odom ∘ odom_from_base`;
 //! 2. with `track_with_scan_matching` (laser logs; off for the robot, whose odometry is better
 //!    than the matcher), match the scan against the oldest active submap around the
-//!    prediction ([`match_scan`], scoring only points on observed cells); the result updates
-//!    `local_from_odom`;
+//!    prediction ([`match_scan`]; with `match_observed_only`, scoring only the points on
+//!    observed cells); the result updates `local_from_odom`;
 //! 3. if the robot moved `keyframe_distance_m` or turned `keyframe_angle_rad` since the last
 //!    keyframe, add a pose-graph node with an odometry edge (the local relative motion), insert
 //!    the scan into the active submaps (two overlapping ones, Cartographer-style: a submap is
