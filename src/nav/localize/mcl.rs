@@ -37,8 +37,13 @@
 //! the scan within `global_search_window_m` of the heaviest cluster (all yaws; after an
 //! operator's [`Localizer::set_pose`], only within three of its standard deviations) every
 //! `global_search_interval_s` ([`match_branch_and_bound`])
-//! and draws `global_proposal_share` of the particles around its answer (sensor resetting,
-//! Lenser & Veloso 2000); the filter's later updates keep or discard that hypothesis.
+//! and draws `global_proposal_share` of the particles around its hypotheses (sensor
+//! resetting, Lenser & Veloso 2000, with several hypotheses instead of one): the
+//! branch-and-bound answer and the cloud's best-fitting particles, each refined by the matcher
+//! and weighed by the tempered fit of the scan times, after an operator's pose, the operator's
+//! Gaussian prior; only hypotheses the cloud does not already hold are drawn. The filter's
+//! later updates keep or discard them. (With the argmax alone, a scan of one flat wall put the
+//! filter on an arbitrary place along the wall, 2-4 m from the truth in the Fetch office.)
 //!
 //! Departures from AMCL: tempered log-likelihood instead of the sum of cubed beam likelihoods;
 //! KLD's z is the normal quantile (AMCL passes 0.99); the reported pose is the scan-matched
@@ -155,6 +160,9 @@ pub struct Localizer {
     /// operator's pose, within its uncertainty; `None` after a global start, the whole
     /// `global_search_window_m` and every yaw.
     proposal_scope: Option<(f64, f64)>,
+    /// The operator's guess moved along by odometry since, with its standard deviations
+    /// (xy m, yaw rad): the prior that proposals are weighed by. `None` after a global start.
+    operator_prior: Option<(Pose2, f64, f64)>,
     /// A stamp has been seen since the last global start (for the proposal timer).
     force_update: bool,
     points: Vec<Point2<f64>>,
@@ -163,6 +171,10 @@ pub struct Localizer {
 
 /// Below this many scan points nothing is updated or judged.
 const MIN_POINTS: usize = 8;
+
+/// A proposal hypothesis with at least this share of the weight within 0.3 m and 0.15 rad is
+/// already held by the cloud and is not drawn again.
+const HELD_WEIGHT: f64 = 0.01;
 
 impl Localizer {
     /// A localizer on `field`, started lost (global localization) until
@@ -207,6 +219,7 @@ impl Localizer {
             bad_fits: 0,
             has_tracked: false,
             proposal_scope: None,
+            operator_prior: None,
             last_global_search_s: f64::NEG_INFINITY,
             force_update: true,
             points: Vec::new(),
@@ -295,6 +308,7 @@ impl Localizer {
             (3.0 * sigma_xy_m).clamp(0.5, self.params.global_search_window_m),
             (3.0 * sigma_yaw_rad).clamp(0.2, std::f64::consts::PI),
         ));
+        self.operator_prior = Some((map_from_base, sigma_xy_m.max(0.05), sigma_yaw_rad.max(0.03)));
         self.compute_estimate();
         // Believe the operator until the first update says otherwise.
         self.estimate.pose = map_from_base;
@@ -312,6 +326,7 @@ impl Localizer {
         self.weights = vec![1.0 / n as f64; n];
         self.reset_filter_state();
         self.proposal_scope = None;
+        self.operator_prior = None;
         self.compute_estimate();
         self.estimate.state = LocalizationState::Lost;
     }
@@ -376,6 +391,7 @@ impl Localizer {
             self.moved_m += delta.position().coords.norm();
             self.turned_rad += delta.yaw_rad.abs();
             self.tracked = self.tracked.map(|t| t.compose(&delta));
+            self.operator_prior = self.operator_prior.map(|(g, sxy, syaw)| (g.compose(&delta), sxy, syaw));
         }
         self.last_odom = Some(odom_from_base);
         self.select_points(scan);
@@ -783,8 +799,10 @@ impl Localizer {
         k as f64 / self.points.len() as f64
     }
 
-    /// Branch-and-bound match of the scan over the whole map; on success, replaces the
-    /// lightest `global_proposal_share` of the particles with samples around the answer.
+    /// Branch-and-bound match of the scan within the proposal scope plus the cloud's best
+    /// particles, weighed by [`Self::weigh_hypotheses`]; replaces the lightest
+    /// `global_proposal_share` of the particles with samples around the hypotheses the cloud
+    /// does not hold yet. `false` when there was nothing new to propose.
     fn global_proposal(&mut self, scan: &Scan) -> bool {
         let depth = 7;
         let pyramid = self
@@ -812,7 +830,7 @@ impl Localizer {
         if pts.len() < MIN_POINTS {
             return false;
         }
-        let Some(found) = match_branch_and_bound(
+        let found = match_branch_and_bound(
             &pyramid,
             &pts,
             &center,
@@ -820,10 +838,11 @@ impl Localizer {
             yaw_window,
             self.params.matcher.angular_step_range_m,
             self.params.global_search_min_score,
-        ) else {
-            return false;
-        };
-        if !self.field.is_free(found.pose.x_m, found.pose.y_m) {
+        );
+        let mut seeds: Vec<Pose2> = found.map(|f| f.pose).into_iter().collect();
+        seeds.extend(self.best_particles(2 * self.params.proposal_hypotheses));
+        let hyps = self.weigh_hypotheses(scan, &seeds);
+        if hyps.is_empty() {
             return false;
         }
         let n = self.poses.len();
@@ -831,23 +850,163 @@ impl Localizer {
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by(|a, b| self.weights[*a].total_cmp(&self.weights[*b]));
         let w = 1.0 / n as f64;
-        for &i in order.iter().take(k) {
-            let (a, b, c): (f64, f64, f64) = (
-                StandardNormal.sample(&mut self.rng),
-                StandardNormal.sample(&mut self.rng),
-                StandardNormal.sample(&mut self.rng),
-            );
-            self.poses[i] = Pose2::new(
-                found.pose.x_m + 0.1 * a,
-                found.pose.y_m + 0.1 * b,
-                wrap_angle(found.pose.yaw_rad + 0.05 * c),
-            );
-            self.weights[i] = w;
+        // The lightest k particles are redrawn around the hypotheses, each getting a share of
+        // them in proportion to its posterior weight (largest remainder, so the shares add up).
+        let mut counts: Vec<usize> = hyps.iter().map(|(_, p)| (p * k as f64).floor() as usize).collect();
+        let mut left = k - counts.iter().sum::<usize>();
+        for c in counts.iter_mut() {
+            if left == 0 {
+                break;
+            }
+            *c += 1;
+            left -= 1;
+        }
+        // Only hypotheses the cloud does not hold yet are drawn: where the filter already has
+        // weight, its weight (the prior it started from times every scan since) says more than
+        // one scan's fit does, and re-injecting there every second kept look-alikes alive.
+        let held: Vec<bool> = hyps
+            .iter()
+            .map(|(h, _)| {
+                let near: f64 = self
+                    .poses
+                    .iter()
+                    .zip(&self.weights)
+                    .filter(|(p, _)| p.distance_to(h) <= 0.3 && wrap_angle(p.yaw_rad - h.yaw_rad).abs() <= 0.15)
+                    .map(|(_, w)| w)
+                    .sum();
+                near >= HELD_WEIGHT
+            })
+            .collect();
+        if held.iter().all(|h| *h) {
+            return false;
+        }
+        let mut slots = order.into_iter();
+        for (((h, _), c), held) in hyps.iter().zip(counts).zip(held) {
+            if held {
+                continue;
+            }
+            for i in slots.by_ref().take(c) {
+                let (a, b, d): (f64, f64, f64) = (
+                    StandardNormal.sample(&mut self.rng),
+                    StandardNormal.sample(&mut self.rng),
+                    StandardNormal.sample(&mut self.rng),
+                );
+                self.poses[i] = Pose2::new(h.x_m + 0.1 * a, h.y_m + 0.1 * b, wrap_angle(h.yaw_rad + 0.05 * d));
+                self.weights[i] = w;
+            }
         }
         let total: f64 = self.weights.iter().sum();
         self.weights.iter_mut().for_each(|x| *x /= total);
         self.force_update = true;
         true
+    }
+
+    /// Up to `m` particles that fit the selected scan points best, at least 0.5 m or 0.3 rad
+    /// apart: the modes the cloud itself has found, as seeds for [`Self::weigh_hypotheses`].
+    fn best_particles(&self, m: usize) -> Vec<Pose2> {
+        if m == 0 || self.poses.is_empty() || self.points.len() < MIN_POINTS {
+            return Vec::new();
+        }
+        // A third of the points is enough to rank the cloud; all of them are used to weigh.
+        let stride = (self.points.len() / MIN_POINTS).clamp(1, 3);
+        let pts: Vec<Point2<f64>> = self.points.iter().step_by(stride).copied().collect();
+        let mut scored: Vec<(f64, usize)> = self
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(i, pose)| {
+                let (s, c) = pose.yaw_rad.sin_cos();
+                let sum: f64 = pts
+                    .iter()
+                    .map(|p| {
+                        self.field
+                            .log_likelihood_at(pose.x_m + c * p.x - s * p.y, pose.y_m + s * p.x + c * p.y)
+                            as f64
+                    })
+                    .sum();
+                (sum, i)
+            })
+            .collect();
+        let top = (20 * m).min(scored.len());
+        if top < scored.len() {
+            scored.select_nth_unstable_by(top, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            scored.truncate(top);
+        }
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut out: Vec<Pose2> = Vec::with_capacity(m);
+        for (_, i) in scored {
+            let p = self.poses[i];
+            if out
+                .iter()
+                .all(|q| q.distance_to(&p) > 0.5 || wrap_angle(q.yaw_rad - p.yaw_rad).abs() > 0.3)
+            {
+                out.push(p);
+                if out.len() == m {
+                    break;
+                }
+            }
+        }
+        out
+    }
+
+    /// Refines each seed pose by scan matching and weighs the distinct results by the
+    /// tempered likelihood of the selected scan points (the filter's own sensor model) times
+    /// the operator's prior when there is one: `(pose, share)` with shares summing to 1, at
+    /// most `proposal_hypotheses` of them, best first, none below 1% of the total.
+    ///
+    /// This is sensor resetting with several hypotheses instead of one: where the scan sees a
+    /// flat wall, many poses fit it equally and the branch-and-bound argmax is an arbitrary one
+    /// of them; the prior then says which are plausible, and the filter's later updates, as the
+    /// robot moves, tell the survivors apart.
+    fn weigh_hypotheses(&self, scan: &Scan, seeds: &[Pose2]) -> Vec<(Pose2, f64)> {
+        let pts = scan.thinned_hits(self.params.hit_spacing_m);
+        let gamma = self.params.likelihood_exponent;
+        let mut scored: Vec<(Pose2, f64)> = Vec::with_capacity(seeds.len());
+        for seed in seeds {
+            let Some(r) = match_scan(self.field.match_grid(), &pts, seed, &self.params.matcher) else {
+                continue;
+            };
+            let pose = r.pose;
+            if !self.field.is_free(pose.x_m, pose.y_m) {
+                continue;
+            }
+            if scored
+                .iter()
+                .any(|(q, _)| q.distance_to(&pose) < 0.2 && wrap_angle(q.yaw_rad - pose.yaw_rad).abs() < 0.1)
+            {
+                continue;
+            }
+            let (s, c) = pose.yaw_rad.sin_cos();
+            let log_l: f64 = self
+                .points
+                .iter()
+                .map(|p| {
+                    self.field
+                        .log_likelihood_at(pose.x_m + c * p.x - s * p.y, pose.y_m + s * p.x + c * p.y)
+                        as f64
+                })
+                .sum();
+            let log_prior = match self.operator_prior {
+                Some((g, sxy, syaw)) => {
+                    let d2 = (pose.x_m - g.x_m).powi(2) + (pose.y_m - g.y_m).powi(2);
+                    let dy = wrap_angle(pose.yaw_rad - g.yaw_rad);
+                    -0.5 * d2 / (sxy * sxy) - 0.5 * dy * dy / (syaw * syaw)
+                }
+                None => 0.0,
+            };
+            scored.push((pose, gamma * log_l + log_prior));
+        }
+        scored.sort_by(|a, b| b.1.total_cmp(&a.1));
+        scored.truncate(self.params.proposal_hypotheses);
+        let Some(best) = scored.first().map(|h| h.1) else {
+            return Vec::new();
+        };
+        let mut out: Vec<(Pose2, f64)> = scored.into_iter().map(|(p, s)| (p, (s - best).exp())).collect();
+        let total: f64 = out.iter().map(|h| h.1).sum();
+        out.retain(|h| h.1 / total >= 0.01);
+        let total: f64 = out.iter().map(|h| h.1).sum();
+        out.iter_mut().for_each(|h| h.1 /= total);
+        out
     }
 }
 
@@ -1065,7 +1224,8 @@ pub(crate) mod tests {
         let mut l = localizer(&map, params(), 3);
         l.set_pose(Pose2::new(1.8, 1.2, 0.1), 0.3, 0.2).unwrap();
         assert_eq!(near(&l, &copy_b), 0);
-        assert!(l.global_proposal(&scan), "a proposal near the guess");
+        // The cloud may already hold the hypotheses near the guess (then nothing is drawn).
+        l.global_proposal(&scan);
         assert_eq!(near(&l, &copy_b), 0, "proposed the look-alike 10 m away");
         // After a global start (kidnapped, or no pose known) the whole window is searched, and
         // the better fit wins.
@@ -1074,6 +1234,55 @@ pub(crate) mod tests {
         let before = near(&l, &copy_b);
         assert!(l.global_proposal(&scan));
         assert!(near(&l, &copy_b) > before + 100, "{} -> {}", before, near(&l, &copy_b));
+    }
+
+    /// Regression (Fetch office seeds 8 and 9, session 8: tracked 2-4 m off for 35-43 s).
+    /// Facing one flat wall, the poses along it fit the scan about equally, and the proposal's
+    /// branch-and-bound argmax, seeded with a dense cluster, decided where the filter went
+    /// whatever the operator's prior said. Here the robot faces a corridor wall with a post in
+    /// front of it that the map lacks (put in since mapping); 2.6 m along, where the map does
+    /// have a post, the scan fits best. The prior (guess 0.7 m off, 1 m sigma) puts the robot
+    /// here, and the fit gained there is not worth 2.6 sigma: the filter may keep both
+    /// hypotheses (the heaviest 0.5 m cell can be the tight look-alike while the mass near the
+    /// guess is spread along the wall), but it must not report tracking there.
+    #[test]
+    fn a_better_fit_far_along_a_wall_does_not_outweigh_the_operators_prior() {
+        let lim = MapLimits::new(440, 100, 0.05, -1.0, -1.0);
+        let mut seen = OccupancyGrid::new(lim, CellState::Free);
+        let mark = |g: &mut OccupancyGrid, x0: f64, y0: f64, x1: f64, y1: f64| {
+            let n = ((x1 - x0).hypot(y1 - y0) / 0.01).ceil() as usize;
+            for k in 0..=n {
+                let t = k as f64 / n.max(1) as f64;
+                if let Some(c) = lim.cell_of(Point2::new(x0 + t * (x1 - x0), y0 + t * (y1 - y0))) {
+                    g.set(c, CellState::Occupied);
+                }
+            }
+        };
+        // A 20 x 3 m corridor.
+        mark(&mut seen, 0.0, 0.0, 20.0, 0.0);
+        mark(&mut seen, 0.0, 3.0, 20.0, 3.0);
+        mark(&mut seen, 0.0, 0.0, 0.0, 3.0);
+        mark(&mut seen, 20.0, 0.0, 20.0, 3.0);
+        let mut map = seen.clone();
+        // The post the camera sees at x = 10.3 is in the map only at x = 12.9.
+        mark(&mut seen, 10.25, 0.6, 10.35, 0.6);
+        mark(&mut map, 12.85, 0.6, 12.95, 0.6);
+        let truth = Pose2::new(10.0, 1.5, -std::f64::consts::FRAC_PI_2);
+        let scan = cast(&seen, &truth, 90, 85f64.to_radians(), 4.0);
+        for seed in 0..4u64 {
+            let mut l = localizer(&map, params(), seed);
+            let guess = Pose2::new(10.7, 1.3, truth.yaw_rad + 0.3);
+            l.set_pose(guess, 1.0, 0.52).unwrap();
+            for k in 0..30 {
+                let e = l.push_scan(k as f64 * 0.1, Pose2::IDENTITY, &scan).estimate;
+                assert!(
+                    !(e.state == LocalizationState::Tracking && e.pose.distance_to(&truth) > 0.3),
+                    "seed {seed} scan {k}: tracking {:?}, {:.2} m from the truth",
+                    e.pose,
+                    e.pose.distance_to(&truth)
+                );
+            }
+        }
     }
 
     #[test]

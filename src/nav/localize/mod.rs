@@ -139,6 +139,11 @@ pub struct LocalizeParams {
     pub global_search_window_m: f64,
     /// Minimum mean field value of a global proposal (0..1).
     pub global_search_min_score: f64,
+    /// Most distinct hypotheses one proposal keeps: the branch-and-bound answer and the best
+    /// particles, each refined by the matcher and weighed by its fit and (after an operator's
+    /// pose) the operator's prior. One hypothesis, the branch-and-bound argmax alone, put the
+    /// filter on a look-alike wall 2-4 m off whenever the first scan saw only a flat wall.
+    pub proposal_hypotheses: usize,
     /// The refinement: correlative search + least squares against the map around the filter's
     /// estimate (`nav::slam::matcher`).
     pub matcher: MatcherParams,
@@ -186,6 +191,7 @@ impl Default for LocalizeParams {
             global_proposal_share: 0.1,
             global_search_window_m: 25.0,
             global_search_min_score: 0.5,
+            proposal_hypotheses: 8,
             matcher: MatcherParams {
                 linear_window_m: 0.1,
                 angular_window_rad: 0.08,
@@ -285,6 +291,7 @@ impl LocalizeParams {
             0.0,
             1.0,
         )?;
+        check_count("localize.proposal_hypotheses", self.proposal_hypotheses, 1, 1000)?;
         self.matcher.validate()?;
         check_range("localize.hit_spacing_m", self.hit_spacing_m, 0.0, 1.0)?;
         check_range("localize.max_refine_offset_m", self.max_refine_offset_m, 0.0, 10.0)?;
