@@ -415,7 +415,9 @@ mod tests {
             if let Some(f) = sim.poll_frame().unwrap() {
                 let before = rx.borrow().frames;
                 assert!(link.offer_frame(&Arc::new(f)));
-                let deadline = Instant::now() + std::time::Duration::from_secs(10);
+                // A hang guard, not a timing check: one frame took over 10 s once, in the
+                // dev profile with the whole suite sharing 2 cores.
+                let deadline = Instant::now() + std::time::Duration::from_secs(60);
                 while rx.borrow().frames == before {
                     assert!(Instant::now() < deadline, "the SLAM task did not answer");
                     std::thread::sleep(std::time::Duration::from_millis(1));
