@@ -395,7 +395,7 @@ pub fn search(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
 
@@ -687,7 +687,13 @@ mod tests {
     }
 
     /// A grid with no clearance limit and no precomputed moves.
-    fn unclipped<'a>(w: usize, h: usize, cost: &'a [f32], clearance: &'a [f32], id: Option<GridId>) -> SearchGrid<'a> {
+    pub(crate) fn unclipped<'a>(
+        w: usize,
+        h: usize,
+        cost: &'a [f32],
+        clearance: &'a [f32],
+        id: Option<GridId>,
+    ) -> SearchGrid<'a> {
         SearchGrid {
             width: w,
             height: h,

@@ -230,16 +230,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn grid<'a>(w: usize, h: usize, cost: &'a [f32], clearance: &'a [f32]) -> SearchGrid<'a> {
-        SearchGrid {
-            width: w,
-            height: h,
-            cost,
-            clearance,
-            min_clearance: 0.0,
-            moves: None,
-            id: None,
-            landmarks: None,
-        }
+        crate::nav::astar::tests::unclipped(w, h, cost, clearance, None)
     }
 
     /// A comb: vertical walls from alternate sides, so the octile heuristic is badly wrong.

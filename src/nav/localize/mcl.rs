@@ -901,6 +901,18 @@ impl Localizer {
         true
     }
 
+    /// The summed likelihood-field log-likelihood of `pts` (base frame) seen from `pose`.
+    fn scan_log_likelihood(&self, pts: &[Point2<f64>], pose: &Pose2) -> f64 {
+        let (s, c) = pose.yaw_rad.sin_cos();
+        pts.iter()
+            .map(|p| {
+                self.field
+                    .log_likelihood_at(pose.x_m + c * p.x - s * p.y, pose.y_m + s * p.x + c * p.y)
+                    as f64
+            })
+            .sum()
+    }
+
     /// Up to `m` particles that fit the selected scan points best, at least 0.5 m or 0.3 rad
     /// apart: the modes the cloud itself has found, as seeds for [`Self::weigh_hypotheses`].
     fn best_particles(&self, m: usize) -> Vec<Pose2> {
@@ -914,18 +926,7 @@ impl Localizer {
             .poses
             .iter()
             .enumerate()
-            .map(|(i, pose)| {
-                let (s, c) = pose.yaw_rad.sin_cos();
-                let sum: f64 = pts
-                    .iter()
-                    .map(|p| {
-                        self.field
-                            .log_likelihood_at(pose.x_m + c * p.x - s * p.y, pose.y_m + s * p.x + c * p.y)
-                            as f64
-                    })
-                    .sum();
-                (sum, i)
-            })
+            .map(|(i, pose)| (self.scan_log_likelihood(&pts, pose), i))
             .collect();
         let top = (20 * m).min(scored.len());
         if top < scored.len() {
@@ -976,16 +977,7 @@ impl Localizer {
             {
                 continue;
             }
-            let (s, c) = pose.yaw_rad.sin_cos();
-            let log_l: f64 = self
-                .points
-                .iter()
-                .map(|p| {
-                    self.field
-                        .log_likelihood_at(pose.x_m + c * p.x - s * p.y, pose.y_m + s * p.x + c * p.y)
-                        as f64
-                })
-                .sum();
+            let log_l = self.scan_log_likelihood(&self.points, &pose);
             let log_prior = match self.operator_prior {
                 Some((g, sxy, syaw)) => {
                     let d2 = (pose.x_m - g.x_m).powi(2) + (pose.y_m - g.y_m).powi(2);
