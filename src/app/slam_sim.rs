@@ -598,6 +598,51 @@ mod tests {
     use super::*;
 
     #[test]
+    fn closures_are_graded_kept_pruned_or_gated_against_the_truth() {
+        let edge = |closure: bool, active: bool, measured: [f64; 3]| DumpEdge {
+            closure,
+            from: 0,
+            to: 1,
+            active,
+            chi2: 0.0,
+            measured,
+            truth: [1.0, 0.0, 0.0],
+            odom: [1.0, 0.0, 0.0],
+        };
+        let offer = |gated: bool, error_m: f64, error_rad: f64| DumpOffer {
+            node: 1,
+            anchor: 0,
+            score: 0.5,
+            gated,
+            error_m,
+            error_rad,
+        };
+        let dump = GraphDump {
+            nodes: vec![],
+            edges: vec![
+                // An odometry edge, however wrong, is not a closure.
+                edge(false, true, [3.0, 0.0, 0.0]),
+                edge(true, true, [1.03, 0.0, 0.0]),  // kept, true (3 cm off)
+                edge(true, true, [1.2, 0.0, 0.0]),   // kept, false (20 cm off)
+                edge(true, true, [1.0, 0.0, 0.08]),  // kept, false (0.08 rad off)
+                edge(true, false, [1.0, 0.02, 0.0]), // pruned, true
+                edge(true, false, [0.5, 0.0, 0.0]),  // pruned, false
+            ],
+            offers: vec![offer(true, 0.01, 0.01), offer(true, 0.3, 0.0), offer(false, 0.5, 0.5)],
+        };
+        let t = grade_closures(&dump);
+        assert_eq!((t.kept_true, t.kept_false), (1, 2));
+        assert_eq!((t.pruned_true, t.pruned_false), (1, 1));
+        assert_eq!((t.gated_true, t.gated_false), (1, 1));
+        let rms = ((0.03f64.powi(2) + 0.2f64.powi(2) + 0.0) / 3.0).sqrt();
+        assert!(
+            (t.kept_rms_error_m - rms).abs() < 1e-9,
+            "{} vs {rms}",
+            t.kept_rms_error_m
+        );
+    }
+
+    #[test]
     fn rigid_alignment_recovers_a_known_transform() {
         let t = Pose2::new(1.0, -2.0, 0.7);
         let est: Vec<Point2<f64>> = (0..20)
