@@ -355,18 +355,16 @@ impl SlamWorker {
         }
     }
 
-    /// Publishes the engine's current map and a planning map of it. While mapping, the map is
-    /// replaced every [`MAP_PERIOD_S`] on this thread, so its planning map skips the landmark
-    /// table (a few floods of the map, paid back only over several queries); the final map
-    /// that localization keeps gets one.
+    /// Publishes the engine's current map and a planning map of it. This runs on the SLAM
+    /// thread (every [`MAP_PERIOD_S`] while mapping, and at the switch to localization), so the
+    /// planning map skips the landmark table: its floods of the map (0.4 s on Willow Garage)
+    /// would make SLAM skip frames. Planning on it is plain octile A*; the map SLAM starts
+    /// localizing in is prepared with the table before the thread starts.
     fn publish_map(&mut self) {
         let grid = self.engine.occupancy_grid().into_owned();
-        let params = match self.snapshot.mode {
-            SlamMode::Mapping => PlannerParams {
-                landmarks: 0,
-                ..self.planner.clone()
-            },
-            SlamMode::Localization => self.planner.clone(),
+        let params = PlannerParams {
+            landmarks: 0,
+            ..self.planner.clone()
         };
         let planning = PlanningMap::new(grid.clone(), &params);
         self.snapshot.map = Some(Arc::new(grid));

@@ -78,20 +78,21 @@ impl Landmarks {
             .max_by(|a, b| grid.clearance[*a].total_cmp(&grid.clearance[*b]).then(b.cmp(a)))?;
         let mut flood = Flood::new(n);
         let from_seed = flood.run(grid, &sym, seed);
+        // Farthest-point selection: each landmark is the reachable cell farthest from the seed
+        // (the first) or from every landmark so far; stop early once every reachable cell is
+        // a landmark (tiny maps).
         let mut cells = Vec::with_capacity(count);
         let mut columns: Vec<Vec<f64>> = Vec::with_capacity(count);
         let mut nearest = vec![f64::INFINITY; n];
         let mut next = farthest(&from_seed).map(|(i, _)| i);
-        while let Some(l) = next {
-            if cells.len() == count || cells.contains(&l) {
-                break;
-            }
+        while let Some(l) = next.filter(|_| cells.len() < count) {
             let d = flood.run(grid, &sym, l);
             for (m, v) in nearest.iter_mut().zip(&d) {
                 *m = m.min(*v);
             }
             cells.push(l);
             columns.push(d);
+            // A chosen landmark has `nearest` 0, so it is never chosen again.
             next = farthest(&nearest).map(|(i, _)| i).filter(|i| nearest[*i] > 0.0);
         }
         let count = cells.len();
