@@ -60,6 +60,10 @@ pub struct SimSlamReport {
     pub odometry_rpe_per_m: f64,
     /// Largest yaw error after alignment, radians.
     pub max_yaw_error_rad: f64,
+    /// The gyro bias the odometry subtracted at the end (its own zero-velocity estimate and
+    /// the pose graph's, `slam.bias_from_graph`), rad/s; the simulator's is
+    /// `sim.noise.gyro_bias_radps`.
+    pub gyro_bias_radps: f64,
     pub map: MapAgreement,
     pub frame_time_ms: TimeStats,
     pub loop_search_time_ms: TimeStats,
@@ -459,7 +463,7 @@ pub fn run_slam_sim_dump(cfg: &Config, world_spec: &str, duration_s: f64) -> Res
             kf_frame.push(truth.len());
         }
         truth.push(here);
-        odom.push(slam.odom_pose());
+        odom.push(slam.odom_pose_at(frame.stamp_s));
         stamps.push(frame.stamp_s);
         let jobs = slam.take_loop_jobs();
         if !jobs.is_empty() {
@@ -514,6 +518,7 @@ pub fn run_slam_sim_dump(cfg: &Config, world_spec: &str, duration_s: f64) -> Res
         rpe_per_m: rpe_per_m(&est, &truth, 1.0),
         odometry_rpe_per_m: rpe_per_m(&odom, &truth, 1.0),
         max_yaw_error_rad,
+        gyro_bias_radps: slam.gyro_bias_radps(),
         map,
         frame_time_ms: TimeStats::from_seconds(frame_s),
         loop_search_time_ms: TimeStats::from_seconds(loop_s),

@@ -132,7 +132,9 @@ pub struct Closure {
 pub struct LoopCloser {
     params: LoopClosureParams,
     matcher: MatcherParams,
-    cache: HashMap<usize, Arc<PrecomputedGrids>>,
+    /// Per submap: the grid the pyramid was built from (a submap re-rendered after a bias
+    /// correction comes with a new grid) and the pyramid.
+    cache: HashMap<usize, (Arc<MatchGrid>, Arc<PrecomputedGrids>)>,
 }
 
 impl LoopCloser {
@@ -150,11 +152,14 @@ impl LoopCloser {
             return None;
         }
         let depth = self.params.branch_and_bound_depth;
-        let pre = self
-            .cache
-            .entry(job.submap)
-            .or_insert_with(|| Arc::new(PrecomputedGrids::new(&job.grid, depth)))
-            .clone();
+        let pre = match self.cache.get(&job.submap) {
+            Some((grid, pre)) if Arc::ptr_eq(grid, &job.grid) => pre.clone(),
+            _ => {
+                let pre = Arc::new(PrecomputedGrids::new(&job.grid, depth));
+                self.cache.insert(job.submap, (job.grid.clone(), pre.clone()));
+                pre
+            }
+        };
         let coarse = match_branch_and_bound(
             &pre,
             &job.points,

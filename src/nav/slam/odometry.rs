@@ -10,7 +10,16 @@
 //! stand still, the gyro's mean rate is its bias and is tracked with a first-order filter, and
 //! the yaw is held (zero-velocity update). Position integrates along the mid-interval heading.
 //!
+//! Depth frames and wheel samples are not synchronous (30 Hz against 50 Hz on DPoom, and a real
+//! camera's frames arrive late), so [`WheelOdometry::pose_at`] gives the pose at a frame's own
+//! stamp: interpolated in a short history of wheel poses, or carried past the newest one by the
+//! gyro's yaw since and the last wheel speed. Taking the newest wheel pose instead puts a frame
+//! up to one wheel period off: 0.03 rad at DPoom's 1.4 rad/s in-place turn, which bent the
+//! submaps of every turn.
+//!
 //! Time comes in with the samples; nothing here reads a clock.
+
+use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -111,7 +120,19 @@ pub struct WheelOdometry {
     gyro_bias_radps: f64,
     pose: Pose2,
     stamp_s: f64,
+    /// Forward speed over the last wheel interval, m/s (carries [`Self::pose_at`] forward).
+    last_speed_mps: f64,
+    /// Yaw rate over the last wheel interval, rad/s (used when no gyro sample came since).
+    last_yaw_rate_radps: f64,
+    /// Recent `(stamp_s, pose)` wheel poses, oldest first, for [`Self::pose_at`].
+    history: VecDeque<(f64, Pose2)>,
 }
+
+/// Wheel poses kept for [`WheelOdometry::pose_at`], seconds (a camera frame is never this late).
+const HISTORY_S: f64 = 1.0;
+/// [`WheelOdometry::pose_at`] extrapolates at most this far past the newest wheel sample,
+/// seconds; beyond it the motion is held (a stalled wheel stream is not guessed through).
+const MAX_EXTRAPOLATION_S: f64 = 0.1;
 
 impl WheelOdometry {
     pub fn new(geom: WheelGeometry, params: OdometryParams) -> Self {
@@ -125,6 +146,56 @@ impl WheelOdometry {
             gyro_bias_radps: 0.0,
             pose: Pose2::IDENTITY,
             stamp_s: f64::NAN,
+            last_speed_mps: 0.0,
+            last_yaw_rate_radps: 0.0,
+            history: VecDeque::new(),
+        }
+    }
+
+    /// `odom_from_base` at `stamp_s`: interpolated between the wheel poses around it, or, past
+    /// the newest wheel sample, carried on by the gyro's bias-corrected yaw rate since that
+    /// sample (the wheels' last rate without one) and the last forward speed, for at most
+    /// [`MAX_EXTRAPOLATION_S`]. Before the kept history it is the oldest kept pose; before any
+    /// wheel sample, or for a non-finite stamp, the current pose.
+    pub fn pose_at(&self, stamp_s: f64) -> Pose2 {
+        if !stamp_s.is_finite() || !self.stamp_s.is_finite() {
+            return self.pose;
+        }
+        if stamp_s >= self.stamp_s {
+            let dt = (stamp_s - self.stamp_s).min(MAX_EXTRAPOLATION_S);
+            let rate = if self.gyro_time_s > 0.0 {
+                self.gyro_yaw_rad / self.gyro_time_s
+            } else {
+                self.last_yaw_rate_radps
+            };
+            let dyaw = rate * dt;
+            let ds = self.last_speed_mps * dt;
+            let mid = self.pose.yaw_rad + 0.5 * dyaw;
+            return Pose2::new(
+                self.pose.x_m + ds * mid.cos(),
+                self.pose.y_m + ds * mid.sin(),
+                wrap_angle(self.pose.yaw_rad + dyaw),
+            );
+        }
+        let i = self.history.partition_point(|(t, _)| *t < stamp_s);
+        if i == 0 {
+            return self.history.front().map_or(self.pose, |(_, p)| *p);
+        }
+        let (t0, a) = self.history[i - 1];
+        let (t1, b) = self.history[i];
+        let k = (stamp_s - t0) / (t1 - t0);
+        let dyaw = wrap_angle(b.yaw_rad - a.yaw_rad);
+        Pose2::new(
+            a.x_m + k * (b.x_m - a.x_m),
+            a.y_m + k * (b.y_m - a.y_m),
+            wrap_angle(a.yaw_rad + k * dyaw),
+        )
+    }
+
+    fn remember(&mut self) {
+        self.history.push_back((self.stamp_s, self.pose));
+        while self.history.front().is_some_and(|(t, _)| self.stamp_s - *t > HISTORY_S) {
+            self.history.pop_front();
         }
     }
 
@@ -140,6 +211,14 @@ impl WheelOdometry {
 
     pub fn gyro_bias_radps(&self) -> f64 {
         self.gyro_bias_radps
+    }
+
+    /// Sets the bias subtracted from every later gyro sample (an outside estimate, such as the
+    /// pose graph's). Non-finite values are ignored.
+    pub fn set_gyro_bias_radps(&mut self, bias_radps: f64) {
+        if bias_radps.is_finite() {
+            self.gyro_bias_radps = bias_radps;
+        }
     }
 
     /// Integrates one gyro sample (trapezoid rule between consecutive samples).
@@ -165,6 +244,7 @@ impl WheelOdometry {
             self.stamp_s = t.stamp_s;
             self.gyro_yaw_rad = 0.0;
             self.gyro_time_s = 0.0;
+            self.remember();
             return Ok(self.pose);
         };
         let dt = t.stamp_s - prev.stamp_s;
@@ -184,6 +264,7 @@ impl WheelOdometry {
                 self.stamp_s = t.stamp_s;
                 self.gyro_yaw_rad = 0.0;
                 self.gyro_time_s = 0.0;
+                self.remember();
                 return Err(OdometryError::TickJump {
                     stamp_s: t.stamp_s,
                     ticks,
@@ -227,6 +308,9 @@ impl WheelOdometry {
         self.stamp_s = t.stamp_s;
         self.gyro_yaw_rad = 0.0;
         self.gyro_time_s = 0.0;
+        self.last_speed_mps = ds / dt;
+        self.last_yaw_rate_radps = dyaw / dt;
+        self.remember();
         Ok(self.pose)
     }
 }
@@ -295,6 +379,57 @@ mod tests {
         }
         o.push_wheels(&ticks(2.0, 0.4 - 0.0431, 0.45 + 0.0431)).unwrap();
         assert!((o.pose().yaw_rad - 0.3).abs() < 0.01, "{:?}", o.pose());
+    }
+
+    #[test]
+    fn pose_at_a_frame_stamp_between_and_after_wheel_samples() {
+        // Spinning in place at 1.5 rad/s: wheels at 50 Hz, gyro at 200 Hz.
+        let rate = 1.5;
+        let arc = |t: f64| rate * t * geom().wheel_separation_m / 2.0;
+        let mut o = WheelOdometry::new(geom(), OdometryParams::default());
+        let mut t_imu = 0.0;
+        for k in 0..=10 {
+            let t = k as f64 * 0.02;
+            while t_imu <= t + 1e-9 {
+                o.push_imu(&imu(t_imu, rate));
+                t_imu += 0.005;
+            }
+            o.push_wheels(&ticks(t, -arc(t), arc(t))).unwrap();
+        }
+        // The gyro runs 15 ms past the last wheel sample (0.2 s): a frame at 0.214 s.
+        while t_imu <= 0.215 {
+            o.push_imu(&imu(t_imu, rate));
+            t_imu += 0.005;
+        }
+        let newest = o.pose();
+        assert!((newest.yaw_rad - 0.3).abs() < 2e-3, "{newest:?}");
+        let ahead = o.pose_at(0.214);
+        assert!((ahead.yaw_rad - rate * 0.214).abs() < 2e-3, "{ahead:?}");
+        // Between two wheel samples: interpolated.
+        let between = o.pose_at(0.13);
+        assert!((between.yaw_rad - rate * 0.13).abs() < 2e-3, "{between:?}");
+        // On a wheel stamp: that sample's pose.
+        assert_eq!(o.pose_at(0.2), newest);
+        // Far past the newest sample the motion is held at the extrapolation limit.
+        let far = o.pose_at(5.0);
+        assert!(
+            (far.yaw_rad - (0.3 + rate * MAX_EXTRAPOLATION_S)).abs() < 2e-3,
+            "{far:?}"
+        );
+        // Older than the history: the oldest kept pose; garbage stamps: the newest.
+        assert_eq!(o.pose_at(-3.0).yaw_rad, 0.0);
+        assert_eq!(o.pose_at(f64::NAN), newest);
+    }
+
+    #[test]
+    fn driving_forward_the_pose_at_a_later_stamp_carries_the_wheel_speed() {
+        let mut o = WheelOdometry::new(geom(), OdometryParams::default());
+        for k in 0..=5 {
+            let t = k as f64 * 0.02;
+            o.push_wheels(&ticks(t, 0.25 * t, 0.25 * t)).unwrap();
+        }
+        let p = o.pose_at(0.11);
+        assert!((p.x_m - 0.25 * 0.11).abs() < 1e-3 && p.y_m.abs() < 1e-9, "{p:?}");
     }
 
     #[test]
