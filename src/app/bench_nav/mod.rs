@@ -292,7 +292,10 @@ pub fn run_one(
             }
             Ok(run_episode(&mut sim, &mut stack, Some(ep.goal), params))
         }
-        ("expert", _) => Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params)?.result),
+        ("expert", _) => {
+            let record = crate::nav::policy::il::LayoutSpec::native(1, cfg.morp.lanes);
+            Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params, &record)?.result)
+        }
         ("il-original", PolicyModel::Il(net)) => {
             let cfg = crate::app::il_original::with_gazebo_camera(&cfg);
             let mut sim = Simulator::new(&cfg, ep.scenario.clone()).context("building the simulator")?;

@@ -21,7 +21,7 @@ use crate::hw::sim::simulator::Simulator;
 use crate::hw::{Clock, DepthFrame, VelocityCommand};
 use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::geom::Pose2;
-use crate::nav::policy::il::{IlNet, MorpIl};
+use crate::nav::policy::il::{IlNet, LayoutSpec, MemoryInput, MemorySpec, MorpIl};
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
 use super::demos::NativeDemoWriter;
@@ -43,6 +43,8 @@ struct LabellingPolicy {
     rng: rand_chacha::ChaCha8Rng,
     robot: RobotConfig,
     cell: Arc<Mutex<LabelCell>>,
+    /// What a native-memory student sees, recorded whoever drives.
+    memory: Option<(MemorySpec, MemoryInput)>,
 }
 
 impl LocalPolicy for LabellingPolicy {
@@ -57,8 +59,23 @@ impl LocalPolicy for LabellingPolicy {
         let label = cell.label;
         let ranges: Vec<f64> = input.lanes.iter().map(|l| l.dead_end.range_m).collect();
         let t = cell.t_s;
-        cell.writer
-            .push(t, input.goal_in_robot, input.last_command, label, &ranges);
+        match &mut self.memory {
+            Some((spec, m)) => {
+                m.update(spec, input);
+                cell.writer.push_memory(
+                    t,
+                    input.goal_in_robot,
+                    input.last_command,
+                    label,
+                    &ranges,
+                    &m.seen_m,
+                    &m.sectors_m,
+                );
+            }
+            None => cell
+                .writer
+                .push(t, input.goal_in_robot, input.last_command, label, &ranges),
+        }
         // The student decides every step (its history must see every state), even when the
         // expert's command is the one executed.
         let student = self.student.as_mut().map(|s| s.decide(input));
@@ -75,6 +92,9 @@ impl LocalPolicy for LabellingPolicy {
     fn reset(&mut self) {
         if let Some(s) = &mut self.student {
             s.reset();
+        }
+        if let Some((_, m)) = &mut self.memory {
+            m.clear();
         }
     }
 }
@@ -122,13 +142,15 @@ pub struct Rollout {
 }
 
 /// Runs one labelled episode. `student` drives with probability `1 - beta` (with no student the
-/// expert always drives).
+/// expert always drives). `record` is the layout the demonstration is for: with a memory, the
+/// rows also hold the memory's inputs.
 pub fn rollout(
     cfg: &Config,
     ep: &Episode,
     student: Option<&IlNet>,
     beta: f64,
     params: &EpisodeParams,
+    record: &LayoutSpec,
 ) -> anyhow::Result<Rollout> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
@@ -136,7 +158,7 @@ pub fn rollout(
     let cell = Arc::new(Mutex::new(LabelCell {
         t_s: 0.0,
         label: VelocityCommand::STOP,
-        writer: NativeDemoWriter::new(cfg.morp.lanes),
+        writer: NativeDemoWriter::new(cfg.morp.lanes, record.sectors()),
         student_steps: 0,
         expert_steps: 0,
     }));
@@ -149,6 +171,11 @@ pub fn rollout(
         rng: rand_chacha::ChaCha8Rng::seed_from_u64(ep.seed ^ 0x9e37_79b9_7f4a_7c15),
         robot: cfg.robot.clone(),
         cell: cell.clone(),
+        memory: record
+            .memory
+            .clone()
+            .filter(|_| record.sectors() > 0)
+            .map(|m| (m, MemoryInput::default())),
     };
     let mut stack = Autonomy::new(&cfg)?;
     stack.set_il_policy(Box::new(policy));
@@ -182,6 +209,7 @@ pub fn rollout(
 }
 
 /// Runs rollouts of `episodes` on up to `jobs` threads, in order of the input.
+#[allow(clippy::too_many_arguments)]
 pub fn rollouts(
     cfg: &Config,
     episodes: &[Episode],
@@ -189,6 +217,7 @@ pub fn rollouts(
     beta: f64,
     params: &EpisodeParams,
     jobs: usize,
+    record: &LayoutSpec,
     progress: &(dyn Fn(usize, &Rollout) + Sync),
 ) -> anyhow::Result<Vec<Rollout>> {
     let jobs = jobs.clamp(1, 16);
@@ -199,7 +228,7 @@ pub fn rollouts(
             s.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some(ep) = episodes.get(i) else { break };
-                let r = rollout(cfg, ep, student, beta, params);
+                let r = rollout(cfg, ep, student, beta, params, record);
                 if let Ok(r) = &r {
                     progress(i, r);
                 }
@@ -233,7 +262,15 @@ mod tests {
             platform_factor: 0.0,
             ..EpisodeParams::default()
         };
-        let r = rollout(&cfg, &eps[0], None, 1.0, &params).unwrap();
+        let r = rollout(
+            &cfg,
+            &eps[0],
+            None,
+            1.0,
+            &params,
+            &LayoutSpec::native(1, cfg.morp.lanes),
+        )
+        .unwrap();
         assert_eq!(r.result.outcome, Outcome::Success, "{:?}", r.result.contact);
         assert!(r.demo.rows() > 100);
         assert_eq!(r.student_steps, 0);

@@ -7,8 +7,11 @@
 //! - **Native** (header starting `dpoom-native-demo`): one row per decision of a run in our
 //!   simulator, written by [`NativeDemoWriter`]: the goal in `base_link`, the command in effect,
 //!   the label (the expert's command for that state, which DAgger records even when the policy
-//!   drove) and the lanes' dead-end ranges. The window ending at row t is labelled with row t's
-//!   label.
+//!   drove) and the lanes' dead-end ranges, then (files written since the `native-memory` layout)
+//!   the same lanes with the obstacle memory folded in (`seen_*`) and the memory's side sectors
+//!   (`sector_*`, [`crate::nav::policy::il::MemoryInput`]). The window ending at row t is
+//!   labelled with row t's label. A native model reads `range_*`, a native-memory model
+//!   `seen_*` and `sector_*`.
 //!
 //! Parsing is strict: a malformed cell is an error naming the file, line and column.
 
@@ -127,6 +130,21 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
                 spec.lanes
             );
         }
+        let memory = spec.layout == InputLayout::NativeMemory;
+        let seen_at = head.iter().position(|h| *h == "seen_0_m");
+        let sector_at = head.iter().position(|h| *h == "sector_0_m");
+        let sectors = head.iter().filter(|h| h.starts_with("sector_")).count();
+        let (seen_at, sector_at) = match (memory, seen_at, sector_at) {
+            (false, ..) => (0, 0),
+            (true, Some(a), Some(b)) if sectors == spec.sectors() => (a, b),
+            (true, ..) => bail!(
+                "{}: a native-memory model reads `seen_*` and {} `sector_*` columns; the file has \
+                 {sectors} sectors{}",
+                path.display(),
+                spec.sectors(),
+                if seen_at.is_none() { " and no `seen_*`" } else { "" }
+            ),
+        };
         let mut rows = Vec::new();
         for (i, l) in lines {
             let c: Vec<&str> = l.split(',').collect();
@@ -134,17 +152,26 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
             let goal = Point2::new(num(&c, 1, path, line)?, num(&c, 2, path, line)?);
             let cmd = VelocityCommand::new(num(&c, 3, path, line)?, num(&c, 4, path, line)?);
             let label = [num(&c, 5, path, line)? as f32, num(&c, 6, path, line)? as f32];
-            let ranges = (0..lanes)
-                .map(|k| num(&c, 7 + k, path, line))
-                .collect::<anyhow::Result<Vec<f64>>>()?;
-            rows.push(DemoRow {
-                step: spec.native_step_ranges(ranges.into_iter(), goal, cmd),
-                label,
-            });
+            let cols = |at: usize, n: usize| {
+                (0..n)
+                    .map(|k| num(&c, at + k, path, line))
+                    .collect::<anyhow::Result<Vec<f64>>>()
+            };
+            let step = if memory {
+                spec.native_memory_step(
+                    cols(seen_at, lanes)?.into_iter(),
+                    cols(sector_at, sectors)?.into_iter(),
+                    goal,
+                    cmd,
+                )
+            } else {
+                spec.native_step_ranges(cols(7, lanes)?.into_iter(), goal, cmd)
+            };
+            rows.push(DemoRow { step, label });
         }
         return Ok(Demo {
             path: path.to_path_buf(),
-            layout: InputLayout::Native,
+            layout: spec.layout,
             rows,
             label_next_row: false,
         });
@@ -217,6 +244,12 @@ pub fn parse_demo(text: &str, path: &Path, spec_for_native: Option<&LayoutSpec>)
 /// skipped (the state relative to the goal is undefined).
 pub fn parse_mcap_demo(path: &Path, spec: &LayoutSpec) -> anyhow::Result<Demo> {
     use crate::app::recorder::schema::Topic;
+    if spec.layout != InputLayout::Native {
+        bail!(
+            "{}: session logs hold lanes but not the obstacle memory; train a `native` model on them",
+            path.display()
+        );
+    }
     let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lanes: std::collections::HashMap<u64, Vec<f64>> = std::collections::HashMap::new();
     let mut states: Vec<(u64, serde_json::Value)> = Vec::new();
@@ -336,10 +369,20 @@ pub struct NativeDemoWriter {
 }
 
 impl NativeDemoWriter {
-    pub fn new(lanes: usize) -> Self {
+    /// A file of `lanes` lanes; with `sectors > 0` every row also holds the memory-folded lanes
+    /// and `sectors` side sectors ([`NativeDemoWriter::push_memory`]).
+    pub fn new(lanes: usize, sectors: usize) -> Self {
         let mut text = format!("{NATIVE_MAGIC},goal_x_m,goal_y_m,cmd_v_mps,cmd_w_radps,label_v_mps,label_w_radps");
         for k in 0..lanes {
             let _ = write!(text, ",range_{k}_m");
+        }
+        if sectors > 0 {
+            for k in 0..lanes {
+                let _ = write!(text, ",seen_{k}_m");
+            }
+            for k in 0..sectors {
+                let _ = write!(text, ",sector_{k}_m");
+            }
         }
         text.push('\n');
         Self { text, rows: 0 }
@@ -353,12 +396,27 @@ impl NativeDemoWriter {
         label: VelocityCommand,
         ranges_m: &[f64],
     ) {
+        self.push_memory(t_s, goal_in_robot, cmd, label, ranges_m, &[], &[]);
+    }
+
+    /// A row with the memory columns (give as many as the header names).
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_memory(
+        &mut self,
+        t_s: f64,
+        goal_in_robot: Point2<f64>,
+        cmd: VelocityCommand,
+        label: VelocityCommand,
+        ranges_m: &[f64],
+        seen_m: &[f64],
+        sectors_m: &[f64],
+    ) {
         let _ = write!(
             self.text,
             "{t_s:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
             goal_in_robot.x, goal_in_robot.y, cmd.linear_mps, cmd.angular_radps, label.linear_mps, label.angular_radps
         );
-        for r in ranges_m {
+        for r in ranges_m.iter().chain(seen_m).chain(sectors_m) {
             let r = if r.is_finite() { *r } else { 0.0 };
             let _ = write!(self.text, ",{r:.3}");
         }
@@ -429,7 +487,7 @@ mod tests {
 
     #[test]
     fn native_round_trip_and_labels_are_per_row() {
-        let mut w = NativeDemoWriter::new(3);
+        let mut w = NativeDemoWriter::new(3, 0);
         for i in 0..6 {
             w.push(
                 i as f64 * 0.1,

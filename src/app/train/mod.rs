@@ -28,7 +28,7 @@ use clap::Args;
 use crate::app::bench_nav::suites::{build_suite, Episode};
 use crate::app::episode::{EpisodeParams, Outcome};
 use crate::config::Config;
-use crate::nav::policy::il::{IlNet, InputLayout, LayoutSpec, ModelMeta};
+use crate::nav::policy::il::{IlNet, InputLayout, LayoutSpec, MemorySpec, ModelMeta};
 
 use demos::{load_demos, parse_demo, Demo, Sample};
 use fit::{fit, EpochRow, FitParams, FitReport};
@@ -47,6 +47,11 @@ pub struct TrainArgs {
     /// History length H.
     #[arg(long, default_value_t = 4)]
     pub history: usize,
+    /// Input layout of a model trained on native demonstrations: `native-memory` (lanes with
+    /// MORP-RB's obstacle memory folded in, plus side sectors; needs demonstrations recorded
+    /// with the memory, as `--expert-episodes` and DAgger make them) or `native` (lanes only).
+    #[arg(long, default_value = "native-memory")]
+    pub layout: String,
     /// Where the model goes (safetensors).
     #[arg(long)]
     pub out: PathBuf,
@@ -266,6 +271,7 @@ pub fn load_il_policy(cfg: &Config) -> anyhow::Result<crate::nav::policy::il::Mo
 }
 
 /// Expert or DAgger rollouts turned into demonstrations (and saved when asked).
+#[allow(clippy::too_many_arguments)]
 fn rollouts_as_demos(
     cfg: &Config,
     episodes: &[Episode],
@@ -274,11 +280,12 @@ fn rollouts_as_demos(
     jobs: usize,
     tag: &str,
     save: Option<&Path>,
+    spec: &LayoutSpec,
 ) -> anyhow::Result<(Vec<Demo>, f64)> {
     let params = EpisodeParams::default();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = episodes.len();
-    let rs = dagger::rollouts(cfg, episodes, student, beta, &params, jobs, &|_, r| {
+    let rs = dagger::rollouts(cfg, episodes, student, beta, &params, jobs, spec, &|_, r| {
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         eprintln!(
             "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states",
@@ -288,8 +295,6 @@ fn rollouts_as_demos(
         );
     })?;
     let successes = rs.iter().filter(|r| r.result.outcome == Outcome::Success).count();
-    // Rows are encoded the same whatever H (the window is cut later), so any H parses them.
-    let spec = LayoutSpec::native(1, cfg.morp.lanes);
     let mut out = Vec::new();
     for (ep, r) in episodes.iter().zip(&rs) {
         // An expert run that failed is not a demonstration of the task; DAgger rollouts are kept
@@ -308,7 +313,7 @@ fn rollouts_as_demos(
             }
             None => PathBuf::from(name),
         };
-        out.push(parse_demo(r.demo.text(), &path, Some(&spec))?);
+        out.push(parse_demo(r.demo.text(), &path, Some(spec))?);
     }
     Ok((out, successes as f64 / total.max(1) as f64))
 }
@@ -321,13 +326,26 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         bail!("--beta {} must lie in [0, 1]", args.beta);
     }
     let data = args.data.clone();
-    let native_spec = LayoutSpec::native(args.history, cfg.morp.lanes);
+    let native_spec = match args.layout.as_str() {
+        "native" => LayoutSpec::native(args.history, cfg.morp.lanes),
+        "native-memory" => LayoutSpec::native_memory(args.history, cfg.morp.lanes, MemorySpec::default()),
+        other => bail!("--layout `{other}`: known layouts are native and native-memory"),
+    };
     let mut demos = load_demos(&args.demos, Some(&native_spec))?;
     let mut next_seed = 1000 + args.seed * 100;
     if args.expert_episodes > 0 {
         let eps = training_episodes(&args.suites, next_seed, args.expert_episodes, &data)?;
         next_seed += 1 + args.expert_episodes as u64;
-        let (d, rate) = rollouts_as_demos(cfg, &eps, None, 1.0, args.jobs, "expert", args.save_demos.as_deref())?;
+        let (d, rate) = rollouts_as_demos(
+            cfg,
+            &eps,
+            None,
+            1.0,
+            args.jobs,
+            "expert",
+            args.save_demos.as_deref(),
+            &native_spec,
+        )?;
         eprintln!("expert: success rate {rate:.2} over {} episodes", eps.len());
         demos.extend(d);
     }
@@ -344,11 +362,11 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             layout.as_str()
         );
     }
-    if args.dagger && layout != InputLayout::Native {
+    if args.dagger && layout == InputLayout::OriginalGazebo {
         bail!("DAgger runs in our simulator and needs native demonstrations (use --expert-episodes)");
     }
     let spec = match layout {
-        InputLayout::Native => native_spec,
+        InputLayout::Native | InputLayout::NativeMemory => native_spec.clone(),
         InputLayout::OriginalGazebo => LayoutSpec::original(args.history),
     };
     let params = FitParams {
@@ -408,6 +426,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
                 args.jobs,
                 &tag,
                 args.save_demos.as_deref(),
+                &native_spec,
             )?;
             eprintln!("{tag}: success rate of the mixed policy {rate:.2}");
             demos.extend(d);

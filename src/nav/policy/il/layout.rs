@@ -13,6 +13,14 @@
 //! - [`InputLayout::Native`]: ours. Dead-ends as forward ranges in meters (clipped to
 //!   `max_range_m`), state `(min(d, max_goal_m), sin(bearing), cos(bearing))` of the goal or
 //!   waypoint in `base_link`, so the policy does not depend on where the world's axes point.
+//! - [`InputLayout::NativeMemory`]: native plus what MORP-RB's obstacle memory
+//!   ([`crate::nav::policy::memory`]) knows. Each lane's dead-end is the nearer of the lane's own
+//!   and the nearest remembered point in its strip (so a lane stays blocked while its obstacle is
+//!   in the blind zone just ahead), and a block of side sectors ([`MemorySpec`]) gives the
+//!   nearest remembered point outside the lanes' strip per bearing sector, left then right, so
+//!   the policy can see what it has turned away from. The native layout cannot: its failures
+//!   on paper-static were turns back into a box or cylinder that had left the lanes' strip.
+//!   The grouping becomes `[o (H x lanes), m (H x sectors), a (H x 2), s0, s1, s2]`.
 //!
 //! Models carry their layout and a per-input affine normalisation (`(x - mean) / std`, identity
 //! for the imported original) in their metadata, see [`super::model`].
@@ -31,6 +39,8 @@ pub enum InputLayout {
     OriginalGazebo,
     /// dpoom's own: dead-end ranges in meters, goal distance and bearing in `base_link`.
     Native,
+    /// Native with the obstacle memory folded into the lanes and side sectors added.
+    NativeMemory,
 }
 
 impl InputLayout {
@@ -38,6 +48,7 @@ impl InputLayout {
         match self {
             InputLayout::OriginalGazebo => "original-gazebo",
             InputLayout::Native => "native",
+            InputLayout::NativeMemory => "native-memory",
         }
     }
 }
@@ -55,6 +66,70 @@ pub struct LayoutSpec {
     pub max_range_m: f64,
     /// Native: the goal distance is clipped to this, meters.
     pub max_goal_m: f64,
+    /// Native-memory: the obstacle memory behind the inputs (absent for the other layouts, and
+    /// in files written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory: Option<MemorySpec>,
+}
+
+/// The obstacle memory a `native-memory` model reads, as its metadata records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MemorySpec {
+    /// How long a dead-end the lanes no longer see is kept, seconds (MORP-RB's `memory_s`).
+    pub memory_s: f64,
+    /// The nearest floor the lanes see, meters ahead of the axle (`memory_blind_m`).
+    pub blind_m: f64,
+    /// Dead-ends farther than this are not remembered, meters; also the value of an empty
+    /// sector (`memory_range_m`).
+    pub range_m: f64,
+    /// Bearing edges of the side sectors on one side, radians from straight ahead, increasing
+    /// (mirrored to the right): `k + 1` edges give `k` sectors a side.
+    pub sector_edges_rad: Vec<f64>,
+}
+
+impl Default for MemorySpec {
+    /// MORP-RB's memory parameters; four sectors a side from straight ahead to 140 degrees
+    /// (behind that the robot never drives, and a rotation in place does not sweep there).
+    fn default() -> Self {
+        Self {
+            memory_s: 5.0,
+            blind_m: 0.4,
+            range_m: 1.5,
+            sector_edges_rad: vec![0.0, 0.5, 1.0, 1.6, 2.45],
+        }
+    }
+}
+
+impl MemorySpec {
+    /// Sectors per side.
+    pub fn sectors_per_side(&self) -> usize {
+        self.sector_edges_rad.len().saturating_sub(1)
+    }
+
+    /// Whether the values make sense (finite, positive, edges increasing within [0, pi]).
+    pub fn check(&self) -> Result<(), String> {
+        let ok = self.memory_s.is_finite()
+            && self.memory_s > 0.0
+            && self.blind_m.is_finite()
+            && self.blind_m >= 0.0
+            && self.range_m.is_finite()
+            && self.range_m > 0.0;
+        if !ok {
+            return Err(format!(
+                "memory_s {}, blind_m {}, range_m {} must be finite and positive",
+                self.memory_s, self.blind_m, self.range_m
+            ));
+        }
+        let e = &self.sector_edges_rad;
+        let increasing = e.windows(2).all(|w| w[0] < w[1]);
+        if e.len() < 2 || !increasing || e.iter().any(|x| !(0.0..=std::f64::consts::PI).contains(x)) {
+            return Err(format!(
+                "sector_edges_rad {e:?} must hold at least two increasing angles in [0, pi]"
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Values in the state block per step (goal and heading terms).
@@ -71,6 +146,7 @@ impl LayoutSpec {
             lanes: 7,
             max_range_m: 0.0,
             max_goal_m: 0.0,
+            memory: None,
         }
     }
 
@@ -81,12 +157,40 @@ impl LayoutSpec {
             lanes,
             max_range_m: 4.0,
             max_goal_m: 5.0,
+            memory: None,
+        }
+    }
+
+    /// The native layout with the obstacle memory `memory` (see the module docs).
+    pub fn native_memory(history: usize, lanes: usize, memory: MemorySpec) -> Self {
+        Self {
+            layout: InputLayout::NativeMemory,
+            memory: Some(memory),
+            ..Self::native(history, lanes)
+        }
+    }
+
+    /// Side-sector values per step (0 unless native-memory).
+    pub fn sectors(&self) -> usize {
+        match (&self.layout, &self.memory) {
+            (InputLayout::NativeMemory, Some(m)) => 2 * m.sectors_per_side(),
+            _ => 0,
+        }
+    }
+
+    /// Whether the layout's fields fit together (a native-memory layout needs its memory).
+    pub fn check(&self) -> Result<(), String> {
+        match (&self.layout, &self.memory) {
+            (InputLayout::NativeMemory, Some(m)) => m.check(),
+            (InputLayout::NativeMemory, None) => Err("the native-memory layout needs its `memory` spec".into()),
+            (_, Some(_)) => Err(format!("the {} layout has no memory spec", self.layout.as_str())),
+            (_, None) => Ok(()),
         }
     }
 
     /// Values per step.
     pub fn step_len(&self) -> usize {
-        self.lanes + COMMAND_LEN + STATE_LEN
+        self.lanes + self.sectors() + COMMAND_LEN + STATE_LEN
     }
 
     /// Length of the network input.
@@ -115,9 +219,28 @@ impl LayoutSpec {
         let d = if d.is_finite() { d.min(self.max_goal_m) } else { 0.0 };
         Step {
             dead_ends,
+            sectors: Vec::new(),
             command: [finite32(cmd.linear_mps), finite32(cmd.angular_radps)],
             state: [d as f32, finite32(bearing.sin()), finite32(bearing.cos())],
         }
+    }
+
+    /// A native-memory step: `seen_m` the lanes' dead-ends with the memory folded in (meters,
+    /// leftmost first), `sectors_m` the side sectors' nearest remembered points (meters, left
+    /// sectors from ahead outwards, then right).
+    pub fn native_memory_step(
+        &self,
+        seen_m: impl Iterator<Item = f64>,
+        sectors_m: impl Iterator<Item = f64>,
+        goal_in_robot: Point2<f64>,
+        cmd: VelocityCommand,
+    ) -> Step {
+        let mut s = self.native_step_ranges(seen_m, goal_in_robot, cmd);
+        let cap = self.memory.as_ref().map_or(self.max_range_m, |m| m.range_m);
+        s.sectors = sectors_m
+            .map(|r| (if r.is_finite() { r.clamp(0.0, cap) } else { cap }) as f32)
+            .collect();
+        s
     }
 
     /// Encodes one original-layout step: `free_height_px` are the 7 Gazebo-MORP values
@@ -125,6 +248,7 @@ impl LayoutSpec {
     pub fn original_step(&self, free_height_px: &[u32], pose: Pose2, goal: Point2<f64>, cmd: VelocityCommand) -> Step {
         Step {
             dead_ends: free_height_px.iter().map(|&p| p as f32).collect(),
+            sectors: Vec::new(),
             command: [finite32(cmd.linear_mps), finite32(cmd.angular_radps)],
             state: [
                 finite32(goal.x - pose.x_m),
@@ -146,8 +270,9 @@ impl LayoutSpec {
         out.clear();
         let scale = match self.layout {
             InputLayout::OriginalGazebo => 1.0 / 360.0,
-            InputLayout::Native => 1.0,
+            InputLayout::Native | InputLayout::NativeMemory => 1.0,
         };
+        let sectors = self.sectors();
         for s in window {
             if s.dead_ends.len() != self.lanes {
                 return Err(LayoutError::Lanes {
@@ -155,7 +280,16 @@ impl LayoutSpec {
                     got: s.dead_ends.len(),
                 });
             }
+            if s.sectors.len() != sectors {
+                return Err(LayoutError::Sectors {
+                    expected: sectors,
+                    got: s.sectors.len(),
+                });
+            }
             out.extend(s.dead_ends.iter().map(|d| d * scale));
+        }
+        for s in window {
+            out.extend_from_slice(&s.sectors);
         }
         for s in window {
             out.extend_from_slice(&s.command);
@@ -179,6 +313,8 @@ fn finite32(v: f64) -> f32 {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Step {
     pub dead_ends: Vec<f32>,
+    /// Native-memory only: the side sectors (empty otherwise).
+    pub sectors: Vec<f32>,
     pub command: [f32; COMMAND_LEN],
     pub state: [f32; STATE_LEN],
 }
@@ -189,6 +325,8 @@ pub enum LayoutError {
     History { expected: usize, got: usize },
     #[error("the network reads {expected} lanes per step, MORP gave {got}")]
     Lanes { expected: usize, got: usize },
+    #[error("the network reads {expected} memory sectors per step, got {got}")]
+    Sectors { expected: usize, got: usize },
 }
 
 /// The last `H` steps. Empty until the first push; the first step of a run (or after the
@@ -235,6 +373,7 @@ mod tests {
     fn step(k: f32) -> Step {
         Step {
             dead_ends: vec![k; 7],
+            sectors: Vec::new(),
             command: [k + 0.1, k + 0.2],
             state: [k + 0.3, k + 0.4, k + 0.5],
         }
@@ -283,6 +422,74 @@ mod tests {
         h.push(step(4.0), 3);
         let w: Vec<f32> = h.window().iter().map(|s| s.dead_ends[0]).collect();
         assert_eq!(w, vec![2.0, 3.0, 4.0]);
+    }
+
+    #[test]
+    fn native_memory_groups_sectors_after_the_lanes_and_checks_its_spec() {
+        let mem = MemorySpec {
+            sector_edges_rad: vec![0.0, 1.0, 2.0],
+            ..MemorySpec::default()
+        };
+        let spec = LayoutSpec::native_memory(2, 3, mem.clone());
+        assert_eq!(spec.sectors(), 4);
+        assert_eq!(spec.step_len(), 3 + 4 + 5);
+        assert_eq!(spec.input_len(), 24);
+        let cmd = VelocityCommand::new(0.1, 0.2);
+        let a = spec.native_memory_step(
+            [1.0, 2.0, 9.0].into_iter(),
+            [0.5, 3.0, f64::NAN, 1.0].into_iter(),
+            Point2::new(1.0, 0.0),
+            cmd,
+        );
+        // Sectors are capped at the memory's range; a non-finite one reads as empty.
+        assert_eq!(a.sectors, vec![0.5, 1.5, 1.5, 1.0]);
+        assert_eq!(a.dead_ends, vec![1.0, 2.0, 4.0]);
+        let mut b = a.clone();
+        b.sectors = vec![0.1, 0.2, 0.3, 0.4];
+        let mut x = Vec::new();
+        spec.encode(&[&a, &b], &mut x).unwrap();
+        assert_eq!(x.len(), 24);
+        assert_eq!(&x[..6], &[1.0, 2.0, 4.0, 1.0, 2.0, 4.0]);
+        assert_eq!(&x[6..14], &[0.5, 1.5, 1.5, 1.0, 0.1, 0.2, 0.3, 0.4]);
+        assert_eq!(&x[14..18], &[0.1, 0.2, 0.1, 0.2]);
+        // A step without sectors does not fit a native-memory model, nor one with them a native.
+        let plain =
+            LayoutSpec::native(2, 3).native_step_ranges([1.0, 2.0, 3.0].into_iter(), Point2::new(1.0, 0.0), cmd);
+        assert_eq!(
+            spec.encode(&[&plain, &plain], &mut x),
+            Err(LayoutError::Sectors { expected: 4, got: 0 })
+        );
+        assert!(LayoutSpec::native(2, 3).encode(&[&a, &b], &mut x).is_err());
+        // The spec must hold together.
+        assert!(spec.check().is_ok());
+        let no_memory = LayoutSpec {
+            memory: None,
+            ..spec.clone()
+        };
+        assert!(no_memory.check().is_err());
+        let stray = LayoutSpec {
+            memory: Some(mem.clone()),
+            ..LayoutSpec::native(2, 3)
+        };
+        assert!(stray.check().is_err());
+        let bad_edges = LayoutSpec::native_memory(
+            2,
+            3,
+            MemorySpec {
+                sector_edges_rad: vec![1.0, 0.5],
+                ..mem
+            },
+        );
+        assert!(bad_edges.check().is_err());
+        // Metadata written before the memory existed still parses (no `memory` key).
+        let old = r#"{"layout":"native","history":4,"lanes":7,"max_range_m":4.0,"max_goal_m":5.0}"#;
+        let parsed: LayoutSpec = serde_json::from_str(old).unwrap();
+        assert_eq!(parsed, LayoutSpec::native(4, 7));
+        let json = serde_json::to_string(&spec).unwrap();
+        assert!(
+            json.contains("\"native-memory\"") && json.contains("sector_edges_rad"),
+            "{json}"
+        );
     }
 
     #[test]

@@ -12,9 +12,11 @@
 //! simulator; this module only decides.
 
 pub mod layout;
+pub mod memory_input;
 pub mod model;
 
-pub use layout::{History, InputLayout, LayoutError, LayoutSpec, Step};
+pub use layout::{History, InputLayout, LayoutError, LayoutSpec, MemorySpec, Step};
+pub use memory_input::MemoryInput;
 pub use model::{IlNet, ModelError, ModelMeta, PredictScratch};
 
 use crate::config::RobotConfig;
@@ -55,8 +57,8 @@ impl IlParams {
 #[derive(Debug, thiserror::Error)]
 pub enum IlError {
     #[error(
-        "model has the {found} input layout; the MORP-IL policy on MORP lanes needs `native` \
-         (the original network runs only with `--policy il-original`)"
+        "model has the {found} input layout; the MORP-IL policy on MORP lanes needs `native` or \
+         `native-memory` (the original network runs only with `--policy il-original`)"
     )]
     Layout { found: &'static str },
     #[error("model reads {model} lanes but MORP is configured with {morp} (morp.lanes)")]
@@ -115,6 +117,8 @@ impl IlRunner {
 pub struct MorpIl {
     runner: IlRunner,
     robot: RobotConfig,
+    /// The obstacle memory (native-memory models only).
+    memory: Option<MemoryInput>,
     /// Set when a decision could not be made (the robot was stopped), cleared by the next one.
     last_error: Option<String>,
 }
@@ -123,7 +127,7 @@ impl MorpIl {
     /// `morp_lanes` is the lane count MORP is configured with; the model must read as many.
     pub fn new(net: IlNet, robot: RobotConfig, morp_lanes: usize) -> Result<Self, IlError> {
         let spec = &net.meta().input;
-        if spec.layout != InputLayout::Native {
+        if !matches!(spec.layout, InputLayout::Native | InputLayout::NativeMemory) {
             return Err(IlError::Layout {
                 found: spec.layout.as_str(),
             });
@@ -134,9 +138,11 @@ impl MorpIl {
                 morp: morp_lanes,
             });
         }
+        let memory = (spec.layout == InputLayout::NativeMemory).then(MemoryInput::default);
         Ok(Self {
             runner: IlRunner::new(net),
             robot,
+            memory,
             last_error: None,
         })
     }
@@ -157,12 +163,19 @@ impl MorpIl {
     /// The network's wanted command for `input`, before the robot's limits (updates the
     /// history). `None` when the input does not fit the model.
     pub fn wanted(&mut self, input: &PolicyInput) -> Option<VelocityCommand> {
-        let step = self
-            .runner
-            .net()
-            .meta()
-            .input
-            .native_step(input.lanes, input.goal_in_robot, input.last_command);
+        let spec = &self.runner.net().meta().input;
+        let step = match (&mut self.memory, &spec.memory) {
+            (Some(m), Some(ms)) => {
+                m.update(ms, input);
+                spec.native_memory_step(
+                    m.seen_m.iter().copied(),
+                    m.sectors_m.iter().copied(),
+                    input.goal_in_robot,
+                    input.last_command,
+                )
+            }
+            _ => spec.native_step(input.lanes, input.goal_in_robot, input.last_command),
+        };
         match self.runner.step(step) {
             Ok([v, w]) => {
                 self.last_error = None;
@@ -193,6 +206,9 @@ impl LocalPolicy for MorpIl {
 
     fn reset(&mut self) {
         self.runner.reset();
+        if let Some(m) = &mut self.memory {
+            m.clear();
+        }
     }
 }
 
@@ -232,6 +248,44 @@ mod tests {
             };
         }
         IlNet::from_tensors(meta, &t).unwrap()
+    }
+
+    #[test]
+    fn a_native_memory_model_reads_the_memory_and_forgets_it_on_reset() {
+        let robot = RobotConfig::default();
+        let spec = LayoutSpec::native_memory(4, 7, MemorySpec::default());
+        assert_eq!(spec.input_len(), 4 * (7 + 8 + 5));
+        let mut il = MorpIl::new(constant_net(spec), robot, 7).unwrap();
+        // An obstacle 0.6 m ahead in every lane, then the lanes see free floor: 0.3 m on, the
+        // obstacle is in the blind zone and the memory keeps the lanes at 0.3 m.
+        let near = lanes(7, 0.6)
+            .into_iter()
+            .map(|mut l| {
+                l.dead_end.reason = LaneStop::ObstacleRising;
+                l.dead_end.lateral_m = l.offset_m;
+                l
+            })
+            .collect::<Vec<_>>();
+        let free = lanes(7, 3.0);
+        let v = VelocityCommand::new(0.3, 0.0);
+        let input = |l: &'static [LaneResult], dt_s: f64| PolicyInput {
+            lanes: l,
+            goal_in_robot: Point2::new(3.0, 0.0),
+            velocity_now: v,
+            last_command: v,
+            dt_s,
+        };
+        let near: &'static [LaneResult] = Box::leak(near.into_boxed_slice());
+        let free: &'static [LaneResult] = Box::leak(free.into_boxed_slice());
+        il.decide(&input(near, 0.0));
+        il.decide(&input(free, 1.0));
+        let x = il.last_input().to_vec();
+        assert_eq!(x.len(), 80);
+        // The newest step's lanes (the last 7 of the lane block).
+        assert!(x[21..28].iter().all(|&d| (d - 0.3).abs() < 1e-6), "{:?}", &x[21..28]);
+        il.reset();
+        il.decide(&input(free, 1.0));
+        assert!(il.last_input()[..28].iter().all(|&d| d == 3.0));
     }
 
     #[test]

@@ -69,6 +69,7 @@ impl ModelMeta {
     }
 
     fn check(&self) -> Result<(), ModelError> {
+        self.input.check().map_err(ModelError::Meta)?;
         let n = self.input.input_len();
         if self.format_version != FORMAT_VERSION {
             return Err(ModelError::Meta(format!(
