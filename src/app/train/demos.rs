@@ -509,6 +509,54 @@ mod tests {
     }
 
     #[test]
+    fn native_memory_rows_read_the_memory_columns() {
+        use crate::nav::policy::il::MemorySpec;
+        let mem = MemorySpec {
+            sector_edges_rad: vec![0.0, 1.0, 2.0],
+            ..MemorySpec::default()
+        };
+        let spec = LayoutSpec::native_memory(2, 3, mem);
+        let mut w = NativeDemoWriter::new(3, spec.sectors());
+        for i in 0..3 {
+            w.push_memory(
+                i as f64 * 0.1,
+                Point2::new(2.0, 0.5),
+                VelocityCommand::new(0.1, 0.0),
+                VelocityCommand::new(0.2, 0.1),
+                &[3.0, 3.0, 3.0],
+                &[3.0, 0.3, 3.0],
+                &[1.5, 0.8, 1.5, 1.5],
+            );
+        }
+        let d = parse_demo(w.text(), Path::new("m.csv"), Some(&spec)).unwrap();
+        assert_eq!(d.layout, InputLayout::NativeMemory);
+        let s = d.windows(&spec).unwrap();
+        assert_eq!(s.len(), 2);
+        // The lanes block holds the memory-folded lanes, then the sectors.
+        assert_eq!(&s[0].x[..6], &[3.0, 0.3, 3.0, 3.0, 0.3, 3.0]);
+        assert_eq!(&s[0].x[6..10], &[1.5, 0.8, 1.5, 1.5]);
+        // The same file serves a native model (the raw ranges) ...
+        let n = parse_demo(w.text(), Path::new("m.csv"), Some(&LayoutSpec::native(2, 3))).unwrap();
+        assert_eq!(
+            &n.windows(&LayoutSpec::native(2, 3)).unwrap()[0].x[..3],
+            &[3.0, 3.0, 3.0]
+        );
+        // ... but a file without memory columns cannot feed a native-memory model.
+        let mut plain = NativeDemoWriter::new(3, 0);
+        plain.push(
+            0.0,
+            Point2::new(2.0, 0.5),
+            VelocityCommand::STOP,
+            VelocityCommand::STOP,
+            &[1.0; 3],
+        );
+        let e = parse_demo(plain.text(), Path::new("p.csv"), Some(&spec))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("p.csv") && e.contains("seen_"), "{e}");
+    }
+
+    #[test]
     fn teleop_decisions_of_a_session_log_become_native_rows() {
         use crate::app::recorder::synth;
         let dir = tempfile::tempdir().unwrap();

@@ -161,7 +161,7 @@ impl MorpIl {
     }
 
     /// The network's wanted command for `input`, before the robot's limits (updates the
-    /// history). `None` when the input does not fit the model.
+    /// history), never backwards. `None` when the input does not fit the model.
     pub fn wanted(&mut self, input: &PolicyInput) -> Option<VelocityCommand> {
         let spec = &self.runner.net().meta().input;
         let step = match (&mut self.memory, &spec.memory) {
@@ -179,7 +179,10 @@ impl MorpIl {
         match self.runner.step(step) {
             Ok([v, w]) => {
                 self.last_error = None;
-                Some(VelocityCommand::new(v as f64, w as f64))
+                // Never backwards: the expert's commands never reverse (its candidates are
+                // 0..max forward) and the camera sees only ahead, so a negative v is the
+                // network extrapolating; on paper-static it backed blind into boxes.
+                Some(VelocityCommand::new((v as f64).max(0.0), w as f64))
             }
             Err(e) => {
                 self.last_error = Some(e);
@@ -312,6 +315,18 @@ mod tests {
         };
         let c = il.decide(&input);
         assert_eq!(c, VelocityCommand::new(robot.max_linear_mps, -robot.max_angular_radps));
+        // A network that wants to reverse stops instead (the camera sees only ahead).
+        let mut back_net = constant_net(LayoutSpec::native(4, 7));
+        let mut t = back_net.tensors();
+        t.insert(
+            "lin5.bias".into(),
+            candle_core::Tensor::new(&[-0.2f32, 0.1], &candle_core::Device::Cpu).unwrap(),
+        );
+        back_net = IlNet::from_tensors(back_net.meta().clone(), &t).unwrap();
+        let mut back = MorpIl::new(back_net, robot.clone(), 7).unwrap();
+        let w = back.wanted(&input).unwrap();
+        assert_eq!(w.linear_mps, 0.0);
+        assert!((w.angular_radps - 0.1).abs() < 1e-6);
         // Warm start: the first input holds four copies of the first step.
         let x = il.last_input().to_vec();
         assert_eq!(x.len(), 48);
