@@ -304,7 +304,9 @@ fn rollouts_as_demos(
             eprintln!("{tag}: {} left out ({:?})", ep.name, r.result.outcome);
             continue;
         }
-        let name = format!("{tag}-{}.csv", ep.name.replace(['/', ' '], "_"));
+        // The seed too: one stage's episodes come from several seeds of the same suites and
+        // share names (`static-w0-r0`), so without it `--save-demos` kept only the last of each.
+        let name = format!("{tag}-{}-seed{}.csv", ep.name.replace(['/', ' '], "_"), ep.seed);
         let path = match save {
             Some(dir) => {
                 std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
