@@ -24,7 +24,7 @@ fn setup(spec: &str, params: LocalizeParams) -> (Localizer, DepthFrame) {
     let world = load_world(spec, 1).expect("world loads");
     let scenario = scenario_in(world, 1, 0).expect("scenario");
     let grid = true_map(&scenario.world, &cfg.robot);
-    let model = Localizer::field_model(&params, &cfg.slam.scan);
+    let model = Localizer::field_model(&params);
     let field = Arc::new(LikelihoodField::new(&grid, model, spec).expect("field"));
     let mut sim = Simulator::new(&cfg, scenario.clone()).expect("simulator");
     let frame = loop {

@@ -150,7 +150,7 @@ pub fn run_localize_sim(cfg: &Config, opts: &LocalizeSimOptions) -> Result<Local
     let map = crate::app::maps::load_map(Path::new(&opts.map))
         .with_context(|| format!("loading localization map {}", opts.map))?
         .grid;
-    let model = Localizer::field_model(&opts.params, &cfg.slam.scan);
+    let model = Localizer::field_model(&opts.params);
     let field = Arc::new(LikelihoodField::new(&map, model, &opts.map)?);
     let same = Path::new(&opts.world).canonicalize().ok() == Path::new(&opts.map).canonicalize().ok();
     let world_grid = crate::app::worlds::true_map(&world, &cfg.robot);

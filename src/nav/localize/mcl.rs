@@ -7,7 +7,11 @@
 //!    model with `alpha1..4`), including AMCL's fix for driving backwards.
 //! 2. **Sensor** (after `update_min_distance_m` of travel or `update_min_angle_rad` of turning,
 //!    like AMCL): each particle's log-weight grows by `likelihood_exponent * Σ ln p(z_j | x)`
-//!    over up to `beams_per_update` scan points on the [`LikelihoodField`]. The exponent tempers
+//!    over up to `beams_per_update` scan points on the [`LikelihoodField`] (the scan reaches
+//!    `scan_max_range_m`, 8 m, further than the mapping front end's 4 m), plus, for each of up to `free_space_rays` beams that crosses a map obstacle before its end
+//!    when cast from the particle (sphere tracing on the distance field), the cost of one
+//!    point far from any obstacle: the likelihood field alone scores end points only, so floor
+//!    seen to 4 m said nothing against a particle facing a wall 2 m away. The exponent tempers
 //!    the product over correlated neighbouring points, and is lowered further for one update
 //!    when the full exponent would leave fewer than `min_update_ess_fraction` effective
 //!    samples (adaptive tempering), so a sparse cloud is not collapsed by one scan. The mean per-point likelihood feeds the
@@ -45,7 +49,8 @@
 //! later updates keep or discard them. (With the argmax alone, a scan of one flat wall put the
 //! filter on an arbitrary place along the wall, 2-4 m from the truth in the Fetch office.)
 //!
-//! Departures from AMCL: tempered log-likelihood instead of the sum of cubed beam likelihoods;
+//! Departures from AMCL: tempered log-likelihood instead of the sum of cubed beam likelihoods,
+//! with a free-space term in place of the beam model's;
 //! KLD's z is the normal quantile (AMCL passes 0.99); the reported pose is the scan-matched
 //! one; the explicit lost trigger and global proposals are additions.
 
@@ -166,6 +171,8 @@ pub struct Localizer {
     /// A stamp has been seen since the last global start (for the proposal timer).
     force_update: bool,
     points: Vec<Point2<f64>>,
+    /// Free-space rays of this scan in `base_link`: (start, unit direction, length m).
+    rays: Vec<(Point2<f64>, [f64; 2], f64)>,
     log_l: Vec<f64>,
 }
 
@@ -191,6 +198,12 @@ impl Localizer {
         params.validate()?;
         scan.validate()?;
         odometry.validate()?;
+        // The localizer's own range (see `LocalizeParams::scan_max_range_m`).
+        let scan = VirtualScanParams {
+            max_range_m: params.scan_max_range_m,
+            ..scan
+        };
+        scan.validate()?;
         let mut l = Self {
             field,
             pyramid: None,
@@ -223,6 +236,7 @@ impl Localizer {
             last_global_search_s: f64::NEG_INFINITY,
             force_update: true,
             points: Vec::new(),
+            rays: Vec::new(),
             log_l: Vec::new(),
             params,
         };
@@ -230,9 +244,10 @@ impl Localizer {
         Ok(l)
     }
 
-    /// The field model for a map given these parameters and the scan's range.
-    pub fn field_model(params: &LocalizeParams, scan: &VirtualScanParams) -> FieldModel {
-        FieldModel::from_params(params, scan.max_range_m)
+    /// The field model for a map given these parameters (the range is the localizer's own,
+    /// `scan_max_range_m`).
+    pub fn field_model(params: &LocalizeParams) -> FieldModel {
+        FieldModel::from_params(params, params.scan_max_range_m)
     }
 
     pub fn params(&self) -> &LocalizeParams {
@@ -396,6 +411,8 @@ impl Localizer {
         self.last_odom = Some(odom_from_base);
         self.select_points(scan);
         let enough = self.points.len() >= MIN_POINTS;
+        // Free space alone (a scan of floor only) still says where the robot is not.
+        let enough_to_update = self.points.len() + self.rays.len() >= MIN_POINTS;
         // Global proposal while not tracking.
         if enough
             && self.estimate.state != LocalizationState::Tracking
@@ -410,7 +427,7 @@ impl Localizer {
         let due = self.force_update
             || self.moved_m >= self.params.update_min_distance_m
             || self.turned_rad >= self.params.update_min_angle_rad;
-        if enough && due {
+        if enough_to_update && due {
             self.sensor_update();
             self.moved_m = 0.0;
             self.turned_rad = 0.0;
@@ -477,7 +494,8 @@ impl Localizer {
         }
     }
 
-    /// Up to `beams_per_update` hits spread evenly over the scan.
+    /// Up to `beams_per_update` hits spread evenly over the scan, and up to
+    /// `free_space_rays` free-space rays: the misses first (spread evenly), then hits.
     fn select_points(&mut self, scan: &Scan) {
         self.points.clear();
         let n = scan.hits.len();
@@ -487,12 +505,79 @@ impl Localizer {
         } else {
             self.points.extend((0..k).map(|i| scan.hits[i * n / k]));
         }
+        self.rays.clear();
+        let k = self.params.free_space_rays;
+        if k == 0 {
+            return;
+        }
+        let o = scan.origin_m;
+        // Rays start past the camera's minimum range: nothing nearer is seen at all.
+        let start = self.scanner.params().min_range_m;
+        let margin = self.params.free_space_margin_m;
+        let push = |rays: &mut Vec<_>, end: &Point2<f64>, short_m: f64| {
+            let v = end - o;
+            let len = v.norm();
+            if len - short_m > start + 0.05 {
+                let u = [v.x / len, v.y / len];
+                let from = Point2::new(o.x + u[0] * start, o.y + u[1] * start);
+                rays.push((from, u, len - short_m - start));
+            }
+        };
+        let pick = |n: usize, k: usize| -> Vec<usize> {
+            if n <= k {
+                (0..n).collect()
+            } else {
+                (0..k).map(|i| i * n / k).collect()
+            }
+        };
+        for i in pick(scan.misses.len(), k) {
+            push(&mut self.rays, &scan.misses[i], 0.0);
+        }
+        let left = k.saturating_sub(self.rays.len());
+        for i in pick(scan.hits.len(), left) {
+            push(&mut self.rays, &scan.hits[i], margin);
+        }
+    }
+
+    /// How many of this scan's free-space rays, seen from `pose`, cross a map obstacle.
+    /// Sphere tracing on the distance field: each step is the distance to the nearest obstacle
+    /// (at least one cell), so open space costs a few lookups per ray.
+    fn blocked_rays(&self, pose: &Pose2) -> usize {
+        let (s, c) = pose.yaw_rad.sin_cos();
+        let res = self.field.limits().resolution_m;
+        let mut blocked = 0;
+        for (from, u, len) in &self.rays {
+            let x0 = pose.x_m + c * from.x - s * from.y;
+            let y0 = pose.y_m + s * from.x + c * from.y;
+            let (dx, dy) = (c * u[0] - s * u[1], s * u[0] + c * u[1]);
+            let mut t = 0.0;
+            for _ in 0..64 {
+                let d = self.field.distance_at(x0 + dx * t, y0 + dy * t);
+                if d < 0.5 * res {
+                    blocked += 1;
+                    break;
+                }
+                t += d.max(res);
+                if t > *len {
+                    break;
+                }
+            }
+        }
+        blocked
+    }
+
+    /// The log-likelihood cost of one blocked ray: a hit point on an obstacle against one as
+    /// far from any obstacle as the field goes.
+    fn blocked_ray_log_cost(&self) -> f64 {
+        let m = self.field.model();
+        m.log_likelihood(m.max_distance_m) - m.log_likelihood(0.0)
     }
 
     fn sensor_update(&mut self) {
         let n = self.poses.len();
         let m = self.points.len() as f64;
         let gamma = self.params.likelihood_exponent;
+        let ray_cost = self.blocked_ray_log_cost();
         self.log_l.clear();
         let mut w_avg = 0.0;
         let mut best = f64::NEG_INFINITY;
@@ -505,8 +590,14 @@ impl Localizer {
                 sum += self.field.log_likelihood_at(x, y) as f64;
             }
             // Geometric-mean point likelihood for the recovery averages: independent of how
-            // many points the scan has.
-            w_avg += w * (sum / m).exp();
+            // many points the scan has (hits only: free space says nothing about a kidnapping
+            // that the hits do not).
+            if m > 0.0 {
+                w_avg += w * (sum / m).exp();
+            }
+            if !self.rays.is_empty() {
+                sum += ray_cost * self.blocked_rays(pose) as f64;
+            }
             best = best.max(sum);
             self.log_l.push(sum);
         }
@@ -521,7 +612,9 @@ impl Localizer {
         } else {
             self.weights = vec![1.0 / n as f64; n];
         }
-        if self.w_slow == 0.0 {
+        if m < MIN_POINTS as f64 {
+            // Too few hits to judge the fit: the recovery averages are left alone.
+        } else if self.w_slow == 0.0 {
             self.w_slow = w_avg;
             self.w_fast = w_avg;
         } else {
@@ -977,7 +1070,10 @@ impl Localizer {
             {
                 continue;
             }
-            let log_l = self.scan_log_likelihood(&self.points, &pose);
+            let mut log_l = self.scan_log_likelihood(&self.points, &pose);
+            if !self.rays.is_empty() {
+                log_l += self.blocked_ray_log_cost() * self.blocked_rays(&pose) as f64;
+            }
             let log_prior = match self.operator_prior {
                 Some((g, sxy, syaw)) => {
                     let d2 = (pose.x_m - g.x_m).powi(2) + (pose.y_m - g.y_m).powi(2);
@@ -1068,7 +1164,7 @@ pub(crate) mod tests {
 
     pub(crate) fn localizer(grid: &OccupancyGrid, p: LocalizeParams, seed: u64) -> Localizer {
         let scan = VirtualScanParams::default();
-        let field = LikelihoodField::new(grid, Localizer::field_model(&p, &scan), "room").unwrap();
+        let field = LikelihoodField::new(grid, Localizer::field_model(&p), "room").unwrap();
         Localizer::new(
             Arc::new(field),
             p,
@@ -1275,6 +1371,142 @@ pub(crate) mod tests {
                 );
             }
         }
+    }
+
+    /// A depth frame of a flat wall `wall_m` ahead of the camera (fronto-parallel, so its
+    /// z-depth is constant) above the floor: a D435 facing a wall across an open hall.
+    fn wall_frame(stamp_s: f64, wall_m: f64) -> DepthFrame {
+        let (w, h) = (212usize, 120usize);
+        let cam = crate::config::CameraConfig {
+            width_px: w,
+            height_px: h,
+            ..Default::default()
+        };
+        let (intr, mount) = (cam.intrinsics(), cam.mount());
+        assert_eq!(mount.pitch_down_rad, 0.0);
+        let mut data = vec![wall_m as f32; w * h];
+        for v in 0..h {
+            let down = (v as f64 - intr.cy) / intr.fy;
+            // a row below the horizon meets the floor at z = height / down
+            if down > 0.0 && mount.height_m / down < wall_m {
+                data[v * w..(v + 1) * w].fill((mount.height_m / down) as f32);
+            }
+        }
+        DepthFrame {
+            stamp_s,
+            image: crate::nav::depth::DepthImage::from_vec(w, h, data).unwrap(),
+            intrinsics: intr,
+            mount,
+        }
+    }
+
+    /// Regression (Fetch office seeds 13 and 15, session 9): for their first seconds every
+    /// wall in view stood 4-10 m away, and the localizer, which used the mapping front end's
+    /// 4 m scan, had no hit at all and never updated (seed 13 converged after 32 s). Its own
+    /// `scan_max_range_m` (8 m) sees them. The robot faces a wall 6 m ahead from a guess
+    /// 0.5 m closer and 0.15 rad off: one frame must pull the cloud toward the truth (by a
+    /// half in x for seeds 0-2 as measured; the 4 m scan does not move it at all).
+    #[test]
+    fn a_wall_six_meters_ahead_moves_the_filter() {
+        let lim = MapLimits::new(300, 300, 0.05, -2.0, -7.5);
+        let mut grid = OccupancyGrid::new(lim, CellState::Free);
+        let mount = crate::config::CameraConfig::default().mount();
+        let wall_x = mount.forward_m + 6.0;
+        for k in 0..300 {
+            let c = lim
+                .cell_of(Point2::new(wall_x, -7.5 + 0.05 * (k as f64 + 0.5)))
+                .unwrap();
+            grid.set(c, CellState::Occupied);
+        }
+        let cloud_error = |l: &Localizer| {
+            let (poses, w) = l.particles();
+            let x: f64 = poses.iter().zip(w).map(|(p, w)| w * p.x_m).sum();
+            let yaw: f64 = poses.iter().zip(w).map(|(p, w)| w * p.yaw_rad).sum();
+            (x.abs(), yaw.abs())
+        };
+        let guess = Pose2::new(0.5, 0.3, 0.15);
+        // The old behaviour, a 4 m scan and no free-space rays: nothing in range, nothing learnt.
+        let mut l = localizer(
+            &grid,
+            LocalizeParams {
+                scan_max_range_m: 4.0,
+                free_space_rays: 0,
+                ..params()
+            },
+            5,
+        );
+        l.set_pose(guess, 0.5, 0.3).unwrap();
+        assert!(!l.push_depth_frame(&wall_frame(0.0, 6.0)).updated);
+        for seed in 0..3u64 {
+            let mut l = localizer(&grid, params(), seed);
+            l.set_pose(guess, 0.5, 0.3).unwrap();
+            let (x0, yaw0) = cloud_error(&l);
+            assert!(x0 > 0.45 && yaw0 > 0.13, "{x0} {yaw0}");
+            let o = l.push_depth_frame(&wall_frame(0.0, 6.0));
+            assert!(o.updated, "seed {seed}: no update from a wall 6 m ahead");
+            let (x1, yaw1) = cloud_error(&l);
+            assert!(
+                x1 < 0.7 * x0 && yaw1 < yaw0,
+                "seed {seed}: x {x0} -> {x1}, yaw {yaw0} -> {yaw1}"
+            );
+        }
+    }
+
+    /// Free space is evidence: a scan that saw floor and no obstacle along every beam (here
+    /// built from the room's true free space, hits left out) must take the weight off the
+    /// particles that would have seen a wall first. A likelihood field scores only end points,
+    /// so before the free-space rays such a scan did not update the filter at all.
+    #[test]
+    fn rays_through_free_space_rule_out_poses_facing_a_wall() {
+        let grid = room_map();
+        let truth = route()[0];
+        let hits = cast(&grid, &truth, 90, 85f64.to_radians(), 4.0);
+        let floor = Scan {
+            origin_m: Point2::origin(),
+            hits: Vec::new(),
+            misses: (0..90)
+                .map(|i| {
+                    let a = -0.5 * 85f64.to_radians() + 85f64.to_radians() * i as f64 / 89.0;
+                    // floor seen to 0.2 m short of whatever the beam meets, at most 4 m
+                    let r = hits
+                        .hits
+                        .iter()
+                        .find(|p| (p.y.atan2(p.x) - a).abs() < 1e-6)
+                        .map_or(4.0, |p| p.coords.norm() - 0.2);
+                    Point2::new(r * a.cos(), r * a.sin())
+                })
+                .collect(),
+        };
+        let mut l = localizer(&grid, params(), 9);
+        l.set_pose(truth, 0.5, 0.5).unwrap();
+        l.select_points(&floor);
+        assert!(l.points.is_empty() && !l.rays.is_empty());
+        let blocked_share = |l: &Localizer| -> f64 {
+            let (poses, w) = l.particles();
+            poses
+                .iter()
+                .zip(w)
+                .filter(|(p, _)| l.blocked_rays(p) > 0)
+                .map(|(_, w)| w)
+                .sum()
+        };
+        let mean_blocked = |l: &Localizer| -> f64 {
+            let (poses, w) = l.particles();
+            poses.iter().zip(w).map(|(p, w)| w * l.blocked_rays(p) as f64).sum()
+        };
+        let before = blocked_share(&l);
+        let rays_before = mean_blocked(&l);
+        assert!(before > 0.3, "{before}");
+        let o = l.push_scan(0.0, Pose2::IDENTITY, &floor);
+        assert!(o.updated);
+        let after = blocked_share(&l);
+        let rays_after = mean_blocked(&l);
+        assert!(
+            after < 0.8 * before && rays_after < 0.7 * rays_before,
+            "weight on poses seeing a wall: {before} -> {after}; blocked rays per particle {rays_before} -> {rays_after}"
+        );
+        // the truth itself sees no wall along these rays
+        assert_eq!(l.blocked_rays(&truth), 0);
     }
 
     #[test]

@@ -55,7 +55,7 @@ pub enum LocalizeError {
 }
 
 /// Localization tunables. Defaults are AMCL's where AMCL has the same knob, changed where the
-/// narrow, short virtual scan of a depth camera (85 deg, 4 m) needs it; each says why.
+/// narrow virtual scan of a depth camera (85 deg, 8 m) needs it; each says why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LocalizeParams {
@@ -97,6 +97,25 @@ pub struct LocalizeParams {
     pub min_clearance_m: f64,
     /// Scan points used per filter update (AMCL `laser_max_beams` 30).
     pub beams_per_update: usize,
+    /// The localizer's own virtual-scan range, meters (it replaces `slam.scan.max_range_m`,
+    /// 4 m, which the mapping front end keeps): returns beyond it are dropped and a beam with
+    /// no obstacle within it is a free-space ray. The camera returns to `camera.max_range_m`
+    /// (10 m; its noise model gives 0.22 m per pixel at 8 m, averaged over a beam's pixels by
+    /// the scan's surface centroid). In the Fetch office, trials whose first seconds saw no wall within 4 m
+    /// (walls 4-10 m away across open floor) never updated the filter: 8 m took 14 of 20
+    /// seeded trials converged within 3 s to 19 (6 m: 16; session 9, 6 s runs).
+    pub scan_max_range_m: f64,
+    /// Free-space evidence, rays per update (0 disables): up to this many beams, the ones that
+    /// saw floor and no obstacle first, are traced through the map from each particle, and a
+    /// ray that crosses a map obstacle before its end (a miss: the farthest floor seen; a hit:
+    /// `free_space_margin_m` short of it) costs the particle as much as a hit point far from
+    /// any obstacle. The likelihood field alone scores only end points, so a particle facing a
+    /// wall 2 m away while the camera sees floor to 4 m lost nothing (AMCL's beam model has the
+    /// same evidence in its max-range and short-return terms).
+    pub free_space_rays: usize,
+    /// A hit's ray is checked up to this short of the hit, meters (depth noise, the map's
+    /// cells and the hit's own obstacle).
+    pub free_space_margin_m: f64,
     /// Exponent applied to the product of per-point likelihoods: neighbouring points of one
     /// scan are not independent, and without tempering one update collapses the cloud onto a
     /// wrong mode.
@@ -174,6 +193,9 @@ impl Default for LocalizeParams {
             sigma_match_m: 0.08,
             min_clearance_m: 0.15,
             beams_per_update: 60,
+            scan_max_range_m: 8.0,
+            free_space_rays: 20,
+            free_space_margin_m: 0.3,
             likelihood_exponent: 0.15,
             min_update_ess_fraction: 0.25,
             update_min_distance_m: 0.05,
@@ -238,6 +260,15 @@ impl LocalizeParams {
         check_range("localize.sigma_match_m", self.sigma_match_m, 0.005, 5.0)?;
         check_range("localize.min_clearance_m", self.min_clearance_m, 0.0, 5.0)?;
         check_count("localize.beams_per_update", self.beams_per_update, 4, 10_000)?;
+        check_range("localize.scan_max_range_m", self.scan_max_range_m, 0.5, 50.0)?;
+        if self.free_space_rays > 10_000 {
+            return Err(ConfigError::Invalid {
+                key: "localize.free_space_rays".into(),
+                value: self.free_space_rays.to_string(),
+                rule: "must be at most 10000 (0 disables)".into(),
+            });
+        }
+        check_range("localize.free_space_margin_m", self.free_space_margin_m, 0.0, 5.0)?;
         check_range("localize.likelihood_exponent", self.likelihood_exponent, 1e-4, 1.0)?;
         check_range(
             "localize.min_update_ess_fraction",

@@ -345,7 +345,7 @@ fn build_localizer(
     wheels: WheelGeometry,
     seed: u64,
 ) -> Result<Localizer, LocalizeError> {
-    let model = Localizer::field_model(params, &slam_params.scan);
+    let model = Localizer::field_model(params);
     let field = LikelihoodField::new(map, model, origin)?;
     Localizer::new(
         Arc::new(field),
