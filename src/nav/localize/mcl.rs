@@ -382,11 +382,21 @@ impl Localizer {
         self.odometry.pose()
     }
 
+    /// The gyro bias the odometry subtracts, rad/s.
+    pub fn gyro_bias_radps(&self) -> f64 {
+        self.odometry.gyro_bias_radps()
+    }
+
+    /// Sets the gyro bias the odometry subtracts (mapping's estimate at a switch).
+    pub fn set_gyro_bias_radps(&mut self, bias_radps: f64) {
+        self.odometry.set_gyro_bias_radps(bias_radps);
+    }
+
     /// One depth frame: virtual scan, then [`push_scan`](Self::push_scan) with the fused
     /// odometry.
     pub fn push_depth_frame(&mut self, frame: &DepthFrame) -> LocalizeOutcome {
         let scan = self.scanner.scan(&frame.image, &frame.intrinsics, &frame.mount);
-        let odom = self.odometry.pose();
+        let odom = self.odometry.pose_at(frame.stamp_s);
         self.push_scan(frame.stamp_s, odom, &scan)
     }
 

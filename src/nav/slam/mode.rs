@@ -311,8 +311,10 @@ impl SlamEngine {
             self.wheels,
             self.seed,
         )?;
-        // The mapping estimate is good to a few centimetres: start tracking at once.
+        // The mapping estimate is good to a few centimetres: start tracking at once. The gyro
+        // bias the pose graph learned carries over (the localizer cannot estimate it).
         localizer.set_pose(self.pose, 0.03, 0.02)?;
+        localizer.set_gyro_bias_radps(slam.gyro_bias_radps());
         self.inner = Inner::Localizing {
             localizer: Box::new(localizer),
             session: Some(session),
@@ -322,16 +324,18 @@ impl SlamEngine {
 
     /// Localization -> mapping at the current pose, extending the map. No-op when mapping.
     pub fn switch_to_mapping(&mut self) -> Result<(), LocalizeError> {
-        let Inner::Localizing { session, .. } = &mut self.inner else {
+        let Inner::Localizing { session, localizer } = &mut self.inner else {
             return Ok(());
         };
+        let bias_radps = localizer.gyro_bias_radps();
         let pose = self.pose;
         let session = match session {
             Some(s) if !s.keyframes.is_empty() => s.clone(),
             _ => start_session(pose),
         };
         // On failure the engine keeps localizing, the kept session untouched for a later try.
-        let slam = SlamSystem::resume(self.slam_params.clone(), self.wheels, session, Some(pose))?;
+        let mut slam = SlamSystem::resume(self.slam_params.clone(), self.wheels, session, Some(pose))?;
+        slam.set_gyro_bias_radps(bias_radps);
         self.inner = Inner::Mapping { slam: Box::new(slam) };
         Ok(())
     }
@@ -514,7 +518,16 @@ mod tests {
         let pose = e.pose();
         let keyframes = e.slam().unwrap().keyframe_count();
         assert!(keyframes > 5);
+        // the gyro bias mapping learned goes to the localizer and comes back
+        let Inner::Mapping { slam } = &mut e.inner else {
+            panic!("mapping")
+        };
+        slam.set_gyro_bias_radps(0.0021);
         e.switch_to_localization().unwrap();
+        let Inner::Localizing { localizer, .. } = &e.inner else {
+            panic!("localizing")
+        };
+        assert_eq!(localizer.gyro_bias_radps(), 0.0021);
         assert_eq!(e.mode(), SlamMode::Localization);
         assert_eq!(e.pose(), pose);
         assert_eq!(e.localization().unwrap().state, LocalizationState::Tracking);
@@ -535,6 +548,7 @@ mod tests {
         assert_eq!(e.mode(), SlamMode::Mapping);
         assert_eq!(e.pose(), pose);
         assert_eq!(e.slam().unwrap().keyframe_count(), keyframes, "the session was resumed");
+        assert_eq!(e.slam().unwrap().gyro_bias_radps(), 0.0021);
         // the first scan after resuming is placed at the kept pose, whatever the new odometry
         let t = truth[229];
         let scan = cast(&grid, &t, 180, std::f64::consts::TAU - 0.05, 6.0);

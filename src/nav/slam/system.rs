@@ -793,6 +793,12 @@ impl SlamSystem {
         self.odometry.gyro_bias_radps()
     }
 
+    /// Sets the bias the odometry subtracts from now on (one learned earlier, e.g. by the
+    /// localizer before a switch to mapping). Non-finite values are ignored.
+    pub fn set_gyro_bias_radps(&mut self, bias_radps: f64) {
+        self.odometry.set_gyro_bias_radps(bias_radps);
+    }
+
     /// Runs queued inline work and a last optimisation if closures are waiting for one.
     pub fn finish(&mut self) -> Result<Option<OptimizeReport>, SlamError> {
         if self.closures_since_optimize > 0 {
