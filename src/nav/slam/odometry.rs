@@ -213,6 +213,11 @@ impl WheelOdometry {
         self.gyro_bias_radps
     }
 
+    /// Whether a gyro sample has come in (without one, yaw is the wheels' alone).
+    pub fn has_gyro(&self) -> bool {
+        self.last_imu.is_some()
+    }
+
     /// Sets the bias subtracted from every later gyro sample (an outside estimate, such as the
     /// pose graph's). Non-finite values are ignored.
     pub fn set_gyro_bias_radps(&mut self, bias_radps: f64) {

@@ -414,8 +414,7 @@ impl SlamSystem {
     /// odometry; a keyframe also keeps the frame's 3D cloud.
     pub fn push_depth_frame(&mut self, frame: &DepthFrame) -> Result<FrameOutcome, SlamError> {
         let scan = self.scanner.scan(&frame.image, &frame.intrinsics, &frame.mount);
-        let odom = self.odometry.pose_at(frame.stamp_s);
-        let out = self.push_scan(frame.stamp_s, odom, scan)?;
+        let out = self.push_scan_on_own_odometry(frame.stamp_s, scan)?;
         if let Some(k) = out.keyframe {
             let cloud = self.scanner.cloud(&frame.image, &frame.intrinsics, &frame.mount);
             self.nodes[k].cloud = downsample(&cloud, self.params.cloud_voxel_m);
@@ -423,8 +422,35 @@ impl SlamSystem {
         Ok(out)
     }
 
-    /// One scan (in `base_link`) with the odometry pose `odom_from_base` at its time.
+    /// One scan (in `base_link`) at `stamp_s`, on the system's own wheel-and-gyro odometry
+    /// ([`push_wheels`](Self::push_wheels), [`push_imu`](Self::push_imu)) at that stamp. Only
+    /// keyframes added this way, with gyro samples coming in, take part in the gyro-bias
+    /// estimate.
+    pub fn push_scan_on_own_odometry(&mut self, stamp_s: f64, scan: Scan) -> Result<FrameOutcome, SlamError> {
+        let odom = self.odometry.pose_at(stamp_s);
+        let bias = if self.odometry.has_gyro() {
+            self.odometry.gyro_bias_radps()
+        } else {
+            f64::NAN
+        };
+        self.push_scan_with(stamp_s, odom, scan, bias)
+    }
+
+    /// One scan (in `base_link`) with an outside odometry pose `odom_from_base` at its time
+    /// (a laser log's). Its keyframes stay out of the gyro-bias estimate: the outside odometry
+    /// does not subtract the bias this system learns.
     pub fn push_scan(&mut self, stamp_s: f64, odom_from_base: Pose2, scan: Scan) -> Result<FrameOutcome, SlamError> {
+        self.push_scan_with(stamp_s, odom_from_base, scan, f64::NAN)
+    }
+
+    /// `gyro_bias_radps`: the bias the odometry subtracted (NaN when none applies).
+    fn push_scan_with(
+        &mut self,
+        stamp_s: f64,
+        odom_from_base: Pose2,
+        scan: Scan,
+        gyro_bias_radps: f64,
+    ) -> Result<FrameOutcome, SlamError> {
         if let Some(start) = self.start_pose.take() {
             self.local_from_odom = start.compose(&odom_from_base.inverse());
             self.map_from_local = Pose2::IDENTITY;
@@ -488,7 +514,7 @@ impl SlamSystem {
             }
             return Ok(out);
         }
-        let idx = self.add_keyframe(stamp_s, estimate, scan, points);
+        let idx = self.add_keyframe(stamp_s, estimate, scan, points, gyro_bias_radps);
         self.scan_log.push(ScanRecord {
             stamp_s,
             node: idx,
@@ -517,7 +543,14 @@ impl SlamSystem {
         Ok(out)
     }
 
-    fn add_keyframe(&mut self, stamp_s: f64, estimate: Pose2, scan: Scan, points: Arc<Vec<Point2<f64>>>) -> usize {
+    fn add_keyframe(
+        &mut self,
+        stamp_s: f64,
+        estimate: Pose2,
+        scan: Scan,
+        points: Arc<Vec<Point2<f64>>>,
+        gyro_bias_radps: f64,
+    ) -> usize {
         let (idx, travelled_m, odom_edge) = match self.last_keyframe {
             Some((prev, prev_local)) => {
                 let rel = prev_local.between(&estimate);
@@ -541,7 +574,7 @@ impl SlamSystem {
             cloud: Vec::new(),
             travelled_m,
             local_pose: estimate,
-            gyro_bias_radps: self.odometry.gyro_bias_radps(),
+            gyro_bias_radps,
             odom_edge,
         });
         self.last_keyframe = Some((idx, estimate));
@@ -993,9 +1026,9 @@ mod tests {
         scan
     }
 
-    /// A lap and a half at 0.5 m/s on good odometry whose yaw drifts `bias_radps` (an unknown
-    /// gyro bias: the robot never stood still to measure it), tracked on odometry as the robot
-    /// is, with loop closure. Returns (system, truth).
+    /// A lap and a half at 0.5 m/s on the system's own wheel-and-gyro odometry, the gyro
+    /// reading `bias_radps` too much (an unknown bias: the robot never stands still to measure
+    /// it), tracked on odometry as the robot is, with loop closure. Returns (system, truth).
     fn run_biased(bias_radps: f64, bias_from_graph: bool) -> (SlamSystem, Vec<Pose2>) {
         let mut truth = path(0.05, 2);
         truth.truncate(truth.len() * 3 / 4);
@@ -1006,26 +1039,48 @@ mod tests {
         };
         params.loop_closure.linear_window_m = 1.0;
         params.loop_closure.every_n_keyframes = 3;
-        let mut sys = SlamSystem::new(params, WheelGeometry::from_robot(&RobotConfig::default())).unwrap();
+        let geom = WheelGeometry::from_robot(&RobotConfig::default());
+        let mut sys = SlamSystem::new(params, geom).unwrap();
         let world = test_world();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let noise = Normal::new(0.0, 1.0).unwrap();
-        let dt = 0.1;
-        let mut odom = truth[0];
+        let (dt, imu_per_step) = (0.1, 10);
+        let tpm = geom.ticks_per_rev / (std::f64::consts::PI * geom.wheel_diameter_m);
+        let (mut left_m, mut right_m) = (0.0, 0.0);
+        let wheels = |t: f64, l: f64, r: f64| WheelTicks {
+            stamp_s: t,
+            left_ticks: (l * tpm).round() as i64,
+            right_ticks: (r * tpm).round() as i64,
+        };
+        sys.push_wheels(&wheels(0.0, 0.0, 0.0)).unwrap();
         for (k, t) in truth.iter().enumerate() {
+            let t_s = k as f64 * dt;
             if k > 0 {
                 let z = truth[k - 1].between(t);
-                let zn = Pose2::new(
-                    z.x_m + 0.0005 * noise.sample(&mut rng),
-                    z.y_m + 0.0005 * noise.sample(&mut rng),
-                    // the odometry subtracts the bias it was told, as WheelOdometry does
-                    z.yaw_rad + (bias_radps - sys.gyro_bias_radps()) * dt + 0.0005 * noise.sample(&mut rng),
-                );
-                odom = odom.compose(&zn);
+                let (ds, dyaw) = (z.x_m, wrap_angle(z.yaw_rad));
+                let rate = dyaw / dt + bias_radps;
+                // The rate is constant over the step: a sample right at its start keeps the
+                // trapezoid rule from blending it with the last step's.
+                for i in 0..=imu_per_step {
+                    sys.push_imu(&ImuSample {
+                        stamp_s: t_s - dt + (dt * i as f64 / imu_per_step as f64).max(1e-6),
+                        gyro_radps: [0.0, 0.0, rate + 0.002 * noise.sample(&mut rng)],
+                        accel_mps2: [0.0, 0.0, 9.81],
+                    });
+                }
+                let half = 0.5 * dyaw * geom.wheel_separation_m;
+                left_m += ds - half;
+                right_m += ds + half;
+                sys.push_wheels(&wheels(t_s, left_m, right_m)).unwrap();
+            } else {
+                sys.push_imu(&ImuSample {
+                    stamp_s: 0.0,
+                    gyro_radps: [0.0, 0.0, bias_radps],
+                    accel_mps2: [0.0, 0.0, 9.81],
+                });
             }
             let scan = noisy_scan(&world, t, &mut rng);
-            sys.push_scan(k as f64 * dt, truth[0].inverse().compose(&odom), scan)
-                .unwrap();
+            sys.push_scan_on_own_odometry(t_s, scan).unwrap();
         }
         sys.finish().unwrap();
         (sys, truth)
@@ -1039,11 +1094,16 @@ mod tests {
         assert!(with.closure_counts().0 > 0, "no closure accepted");
         let est = with.gyro_bias_radps();
         assert!((est - bias).abs() < 0.15 * bias, "estimated {est} rad/s, true {bias}");
-        // Without the feedback the graph still estimates it but the odometry keeps its own.
+        // A laser log's outside odometry subtracts no bias of ours: its keyframes stay out.
+        let (laser, _) = run(true, 1);
+        assert_eq!(laser.graph_gyro_bias(), None);
+        assert_eq!(laser.gyro_bias_radps(), 0.0);
+        // Without the feedback the odometry keeps its own estimate (none: it never stood still).
         assert_eq!(without.gyro_bias_radps(), 0.0);
         let (a_with, a_without) = (ate(&with, &truth), ate(&without, &truth));
-        // Measured: 0.066 against 0.200 m. Without re-rendering the submaps bent before the
-        // bias was known, the closures against them kept it at 0.182 m.
+        // Measured: 0.077 against 0.209 m (0.038 m with no bias). Without re-rendering the
+        // submaps bent before the bias was known, the closures against them kept it at 0.185 m
+        // and the estimate 21% short.
         assert!(
             a_with < 0.5 * a_without,
             "ATE {a_with} m with the bias taken out, {a_without} m without"
