@@ -50,6 +50,10 @@ pub struct DemoRow {
 pub struct Sample {
     pub x: Vec<f32>,
     pub y: [f32; 2],
+    /// The window's last step: the nearest of its lanes' dead-ends and side sectors, in
+    /// meters (native layouts; infinite for the original layout, whose lanes are pixels). What
+    /// `--near-m` oversamples by.
+    pub clearance_m: f32,
 }
 
 impl Demo {
@@ -81,10 +85,28 @@ impl Demo {
             } else {
                 self.rows[t].label
             };
-            out.push(Sample { x: x.clone(), y });
+            let clearance_m = match spec.layout {
+                InputLayout::OriginalGazebo => f32::INFINITY,
+                InputLayout::Native | InputLayout::NativeMemory => step_clearance_m(&self.rows[t].step),
+            };
+            out.push(Sample {
+                x: x.clone(),
+                y,
+                clearance_m,
+            });
         }
         Ok(out)
     }
+}
+
+/// The nearest of a native step's lane dead-ends and side sectors, in meters.
+pub fn step_clearance_m(step: &Step) -> f32 {
+    step.dead_ends
+        .iter()
+        .chain(&step.sectors)
+        .copied()
+        .filter(|d| d.is_finite())
+        .fold(f32::INFINITY, f32::min)
 }
 
 fn cell<'a>(cells: &[&'a str], i: usize, path: &Path, line: usize) -> anyhow::Result<&'a str> {

@@ -249,7 +249,11 @@ mod tests {
             .map(|_| {
                 let x: Vec<f32> = (0..16).map(|_| rng.random_range(-1.0..1.0)).collect();
                 let y = [0.1 + 0.05 * x[0], 0.3 * x[3] - 0.1 * x[5]];
-                Sample { x, y }
+                Sample {
+                    x,
+                    y,
+                    clearance_m: f32::INFINITY,
+                }
             })
             .collect()
     }

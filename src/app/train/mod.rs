@@ -56,7 +56,8 @@ pub struct TrainArgs {
     /// Where the model goes (safetensors).
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue from this model instead of a fresh network.
+    /// Continue from this model instead of a fresh network (with `--epochs 0`, the behaviour
+    /// cloning stage is skipped and DAgger starts from it as it is).
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Run DAgger after behaviour cloning.
@@ -70,6 +71,19 @@ pub struct TrainArgs {
     /// Probability that the expert's command is executed during DAgger rollouts.
     #[arg(long, default_value_t = 0.25)]
     pub beta: f64,
+    /// Beta decays over DAgger iterations: iteration i (from 1) uses beta * decay^(i-1) (Ross
+    /// et al.'s beta_i = p^i schedule with `--beta 1`), so late iterations roll the student out
+    /// almost alone and the expert labels the states it gets itself into. 1 keeps beta fixed.
+    #[arg(long, default_value_t = 1.0)]
+    pub beta_decay: f64,
+    /// Oversample training windows whose last step has a lane dead-end or side sector nearer
+    /// than this (meters; 0 = off): each such window is trained on `--near-repeat` times
+    /// (validation is never oversampled). The expert keeps its margin, so those states are rare
+    /// and they are where the student errs.
+    #[arg(long, default_value_t = 0.0)]
+    pub near_m: f64,
+    #[arg(long, default_value_t = 1)]
+    pub near_repeat: usize,
     /// Epochs of retraining per DAgger iteration (cap; early stopping applies).
     #[arg(long, default_value_t = 60)]
     pub dagger_epochs: usize,
@@ -127,10 +141,37 @@ pub fn training_episodes(suites: &str, first_seed: u64, count: usize, data: &Pat
     Ok(out)
 }
 
+/// How training windows near obstacles are oversampled (`--near-m`, `--near-repeat`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NearOversample {
+    pub near_m: f32,
+    pub repeat: usize,
+}
+
+impl NearOversample {
+    pub const OFF: Self = Self { near_m: 0.0, repeat: 1 };
+
+    /// Appends `repeat - 1` more copies of every window of `samples` nearer than `near_m`;
+    /// returns how many windows were near.
+    pub fn apply(&self, samples: &mut Vec<Sample>) -> usize {
+        let near: Vec<usize> = (0..samples.len())
+            .filter(|&i| samples[i].clearance_m < self.near_m)
+            .collect();
+        for _ in 1..self.repeat {
+            for &i in &near {
+                let s = samples[i].clone();
+                samples.push(s);
+            }
+        }
+        near.len()
+    }
+}
+
 fn split(
     demos: &[Demo],
     val_files: &[PathBuf],
     spec: &LayoutSpec,
+    near: NearOversample,
 ) -> anyhow::Result<(Vec<Sample>, Vec<Sample>, usize)> {
     let (mut train, mut val) = (Vec::new(), Vec::new());
     let mut n_val = 0;
@@ -147,6 +188,13 @@ fn split(
         } else {
             train.extend(w);
         }
+    }
+    let n_near = near.apply(&mut train);
+    if near.repeat > 1 && near.near_m > 0.0 {
+        eprintln!(
+            "{n_near} training windows nearer than {} m, each trained on {} times",
+            near.near_m, near.repeat
+        );
     }
     Ok((train, val, n_val))
 }
@@ -328,6 +376,23 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&args.beta) {
         bail!("--beta {} must lie in [0, 1]", args.beta);
     }
+    if !(0.0..=1.0).contains(&args.beta_decay) {
+        bail!("--beta-decay {} must lie in [0, 1]", args.beta_decay);
+    }
+    if !(args.near_m.is_finite() && args.near_m >= 0.0) || args.near_repeat == 0 {
+        bail!(
+            "--near-m {} must be a distance >= 0 and --near-repeat {} at least 1",
+            args.near_m,
+            args.near_repeat
+        );
+    }
+    if args.epochs == 0 && args.init.is_none() {
+        bail!("--epochs 0 skips behaviour cloning, which needs a model to start from (--init)");
+    }
+    let near = NearOversample {
+        near_m: args.near_m as f32,
+        repeat: args.near_repeat,
+    };
     let data = args.data.clone();
     let native_spec = match args.layout.as_str() {
         "native" => LayoutSpec::native(args.history, cfg.morp.lanes),
@@ -391,7 +456,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             if args.dagger { ", DAgger" } else { "" }
         ),
     );
-    let (train, val, n_val) = split(&demos, &args.val_files, &spec)?;
+    let (train, val, n_val) = split(&demos, &args.val_files, &spec, near)?;
     if train.is_empty() {
         bail!(
             "the {} demonstration files give no training windows of {} steps (too short, or all held out)",
@@ -405,27 +470,40 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         val.len(),
         demos.len()
     );
-    let (mut net, report) = fit(
-        start.as_ref(),
-        meta,
-        &train,
-        &val,
-        &params,
-        &mut progress_printer("bc".into()),
-    )?;
-    eprintln!();
-    let mut stages: Vec<(String, Vec<EpochRow>)> = vec![("bc".into(), report.curve.clone())];
-    let mut summary = vec![stage_json("bc", &report, None)];
+    let mut stages: Vec<(String, Vec<EpochRow>)> = Vec::new();
+    let mut summary = Vec::new();
+    let mut net = match (start, args.epochs) {
+        (Some(net), 0) => {
+            eprintln!("behaviour cloning skipped (--epochs 0): DAgger starts from the --init model");
+            net
+        }
+        (start, _) => {
+            let (net, report) = fit(
+                start.as_ref(),
+                meta,
+                &train,
+                &val,
+                &params,
+                &mut progress_printer("bc".into()),
+            )?;
+            eprintln!();
+            stages.push(("bc".into(), report.curve.clone()));
+            summary.push(stage_json("bc", &report, None));
+            net
+        }
+    };
     if args.dagger {
         for it in 1..=args.iterations {
             let eps = training_episodes(&args.suites, next_seed, args.episodes_per_iteration, &data)?;
             next_seed += 1 + args.episodes_per_iteration as u64;
             let tag = format!("dagger{it}");
+            let beta = dagger_beta(args.beta, args.beta_decay, it);
+            eprintln!("{tag}: beta {beta:.3}");
             let (d, rate) = rollouts_as_demos(
                 cfg,
                 &eps,
                 Some(&net),
-                args.beta,
+                beta,
                 args.jobs,
                 &tag,
                 args.save_demos.as_deref(),
@@ -433,7 +511,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             )?;
             eprintln!("{tag}: success rate of the mixed policy {rate:.2}");
             demos.extend(d);
-            let (train, val, _) = split(&demos, &args.val_files, &spec)?;
+            let (train, val, _) = split(&demos, &args.val_files, &spec, near)?;
             let p = FitParams {
                 max_epochs: args.dagger_epochs,
                 ..params.clone()
@@ -473,6 +551,11 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The expert's share in DAgger iteration `it` (from 1): `beta * decay^(it - 1)`.
+pub fn dagger_beta(beta: f64, decay: f64, it: usize) -> f64 {
+    beta * decay.powi(it.saturating_sub(1).min(i32::MAX as usize) as i32)
+}
+
 fn stage_json(name: &str, r: &FitReport, rollout_success: Option<f64>) -> serde_json::Value {
     serde_json::json!({
         "stage": name,
@@ -484,4 +567,48 @@ fn stage_json(name: &str, r: &FitReport, rollout_success: Option<f64>) -> serde_
         "val_samples": r.val_samples,
         "rollout_success": rollout_success,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(clearance_m: f32) -> Sample {
+        Sample {
+            x: vec![clearance_m],
+            y: [0.0, 0.0],
+            clearance_m,
+        }
+    }
+
+    #[test]
+    fn beta_decays_geometrically_from_the_first_iteration() {
+        assert_eq!(dagger_beta(0.4, 1.0, 5), 0.4);
+        assert_eq!(dagger_beta(0.4, 0.5, 1), 0.4);
+        assert!((dagger_beta(0.4, 0.5, 3) - 0.1).abs() < 1e-12);
+        assert_eq!(dagger_beta(1.0, 0.0, 2), 0.0);
+    }
+
+    #[test]
+    fn only_windows_near_obstacles_are_repeated() {
+        let mut s: Vec<Sample> = [0.3, 1.5, 0.79, 0.8, f32::INFINITY].into_iter().map(sample).collect();
+        let near = NearOversample { near_m: 0.8, repeat: 3 }.apply(&mut s);
+        assert_eq!(near, 2);
+        let xs: Vec<f32> = s.iter().map(|s| s.x[0]).collect();
+        assert_eq!(xs, [0.3, 1.5, 0.79, 0.8, f32::INFINITY, 0.3, 0.79, 0.3, 0.79]);
+        let mut t: Vec<Sample> = [0.3, 1.5].into_iter().map(sample).collect();
+        NearOversample::OFF.apply(&mut t);
+        assert_eq!(t.len(), 2);
+    }
+
+    #[test]
+    fn the_clearance_is_the_nearest_lane_or_sector_of_the_last_step() {
+        let step = crate::nav::policy::il::Step {
+            dead_ends: vec![2.0, 0.9, 3.0],
+            sectors: vec![1.5, 0.6],
+            command: [0.0; 2],
+            state: [0.0; 3],
+        };
+        assert_eq!(demos::step_clearance_m(&step), 0.6);
+    }
 }
