@@ -396,7 +396,10 @@ impl Localizer {
     /// odometry.
     pub fn push_depth_frame(&mut self, frame: &DepthFrame) -> LocalizeOutcome {
         let scan = self.scanner.scan(&frame.image, &frame.intrinsics, &frame.mount);
-        let odom = self.odometry.pose_at(frame.stamp_s);
+        // The newest wheel pose, not `pose_at(frame.stamp_s)` as mapping takes: at the stamp,
+        // office seed 13 reported tracking while 0.3+ m off for 14 s and kidnap seed 8
+        // recovered after 26.8 s instead of 1.1 s (session 9); not understood yet.
+        let odom = self.odometry.pose();
         self.push_scan(frame.stamp_s, odom, &scan)
     }
 
