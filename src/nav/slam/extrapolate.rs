@@ -20,11 +20,79 @@ use crate::nav::geom::{wrap_angle, Pose2};
 /// are, without the motion since).
 pub const HISTORY_S: f64 = 5.0;
 
+/// A short history of stamped poses, oldest first with strictly increasing stamps, and the
+/// pose at any stamp by linear interpolation (yaw the short way). Used here for the odometry
+/// behind the extrapolation and by [`super::odometry::WheelOdometry::pose_at`].
+#[derive(Debug, Clone)]
+pub struct PoseHistory {
+    poses: VecDeque<(f64, Pose2)>,
+    keep_s: f64,
+}
+
+impl PoseHistory {
+    /// Keeps poses up to `keep_s` older than the newest.
+    pub fn new(keep_s: f64) -> Self {
+        Self {
+            poses: VecDeque::new(),
+            keep_s,
+        }
+    }
+
+    /// Appends a pose. Out-of-order or non-finite samples are ignored (the producers reject
+    /// them upstream; this only keeps the history sorted).
+    pub fn push(&mut self, stamp_s: f64, pose: Pose2) {
+        let finite = stamp_s.is_finite() && pose.x_m.is_finite() && pose.y_m.is_finite() && pose.yaw_rad.is_finite();
+        if !finite || self.poses.back().is_some_and(|(t, _)| *t >= stamp_s) {
+            return;
+        }
+        self.poses.push_back((stamp_s, pose));
+        while self.poses.front().is_some_and(|(t, _)| stamp_s - *t > self.keep_s) {
+            self.poses.pop_front();
+        }
+    }
+
+    /// How many poses are kept.
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// The newest pose.
+    pub fn newest(&self) -> Option<Pose2> {
+        self.poses.back().map(|(_, p)| *p)
+    }
+
+    /// The pose at `stamp_s`, linearly interpolated; clamped to the oldest or newest sample
+    /// outside the history; `None` when empty.
+    pub fn at(&self, stamp_s: f64) -> Option<Pose2> {
+        let (first, last) = (self.poses.front()?, self.poses.back()?);
+        if stamp_s <= first.0 {
+            return Some(first.1);
+        }
+        if stamp_s >= last.0 {
+            return Some(last.1);
+        }
+        // First sample at or after the stamp; the history is sorted.
+        let i = self.poses.partition_point(|(t, _)| *t < stamp_s);
+        let (t1, p1) = self.poses[i];
+        let (t0, p0) = self.poses[i - 1];
+        let k = (stamp_s - t0) / (t1 - t0);
+        Some(Pose2::new(
+            p0.x_m + k * (p1.x_m - p0.x_m),
+            p0.y_m + k * (p1.y_m - p0.y_m),
+            wrap_angle(p0.yaw_rad + k * wrap_angle(p1.yaw_rad - p0.yaw_rad)),
+        ))
+    }
+}
+
 /// See the module doc.
 #[derive(Debug, Clone)]
 pub struct PoseExtrapolator {
-    /// `(stamp_s, odom_from_base)`, oldest first, stamps strictly increasing.
-    odom: VecDeque<(f64, Pose2)>,
+    /// `odom_from_base` over the last [`HISTORY_S`].
+    odom: PoseHistory,
     /// The newest SLAM answer as `map_from_odom`, and its stamp.
     map_from_odom: Pose2,
     corrected_s: Option<f64>,
@@ -35,7 +103,7 @@ impl PoseExtrapolator {
     /// its origin).
     pub fn new(initial: Pose2) -> Self {
         Self {
-            odom: VecDeque::new(),
+            odom: PoseHistory::new(HISTORY_S),
             map_from_odom: initial,
             corrected_s: None,
         }
@@ -44,39 +112,13 @@ impl PoseExtrapolator {
     /// An odometry pose. Out-of-order or non-finite samples are ignored (the odometry rejects
     /// them upstream; this only keeps the history sorted).
     pub fn push_odom(&mut self, stamp_s: f64, odom_from_base: Pose2) {
-        let finite = stamp_s.is_finite()
-            && odom_from_base.x_m.is_finite()
-            && odom_from_base.y_m.is_finite()
-            && odom_from_base.yaw_rad.is_finite();
-        if !finite || self.odom.back().is_some_and(|(t, _)| *t >= stamp_s) {
-            return;
-        }
-        self.odom.push_back((stamp_s, odom_from_base));
-        while self.odom.front().is_some_and(|(t, _)| stamp_s - *t > HISTORY_S) {
-            self.odom.pop_front();
-        }
+        self.odom.push(stamp_s, odom_from_base);
     }
 
     /// The odometry pose at `stamp_s`, linearly interpolated; clamped to the oldest or newest
     /// sample outside the history; `None` with no odometry yet.
     pub fn odom_at(&self, stamp_s: f64) -> Option<Pose2> {
-        let (first, last) = (self.odom.front()?, self.odom.back()?);
-        if stamp_s <= first.0 {
-            return Some(first.1);
-        }
-        if stamp_s >= last.0 {
-            return Some(last.1);
-        }
-        // First sample at or after the stamp; the history is sorted.
-        let i = self.odom.partition_point(|(t, _)| *t < stamp_s);
-        let (t1, p1) = self.odom[i];
-        let (t0, p0) = self.odom[i - 1];
-        let k = (stamp_s - t0) / (t1 - t0);
-        Some(Pose2::new(
-            p0.x_m + k * (p1.x_m - p0.x_m),
-            p0.y_m + k * (p1.y_m - p0.y_m),
-            wrap_angle(p0.yaw_rad + k * wrap_angle(p1.yaw_rad - p0.yaw_rad)),
-        ))
+        self.odom.at(stamp_s)
     }
 
     /// SLAM's `map_from_base` at `stamp_s`. An answer older than the last one taken is ignored.
@@ -91,7 +133,7 @@ impl PoseExtrapolator {
 
     /// Where the robot is now: the newest SLAM answer moved on by the odometry since.
     pub fn map_from_base(&self) -> Pose2 {
-        let odom_now = self.odom.back().map(|(_, p)| *p).unwrap_or(Pose2::IDENTITY);
+        let odom_now = self.odom.newest().unwrap_or(Pose2::IDENTITY);
         self.map_from_odom.compose(&odom_now)
     }
 

@@ -19,11 +19,10 @@
 //!
 //! Time comes in with the samples; nothing here reads a clock.
 
-use std::collections::VecDeque;
-
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::extrapolate::PoseHistory;
 use crate::config::{check_positive, check_range, ConfigError, RobotConfig};
 use crate::hw::{ImuSample, WheelTicks};
 use crate::nav::geom::{wrap_angle, Pose2};
@@ -124,8 +123,8 @@ pub struct WheelOdometry {
     last_speed_mps: f64,
     /// Yaw rate over the last wheel interval, rad/s (used when no gyro sample came since).
     last_yaw_rate_radps: f64,
-    /// Recent `(stamp_s, pose)` wheel poses, oldest first, for [`Self::pose_at`].
-    history: VecDeque<(f64, Pose2)>,
+    /// Recent wheel poses, for [`Self::pose_at`].
+    history: PoseHistory,
 }
 
 /// Wheel poses kept for [`WheelOdometry::pose_at`], seconds (a camera frame is never this late).
@@ -148,7 +147,7 @@ impl WheelOdometry {
             stamp_s: f64::NAN,
             last_speed_mps: 0.0,
             last_yaw_rate_radps: 0.0,
-            history: VecDeque::new(),
+            history: PoseHistory::new(HISTORY_S),
         }
     }
 
@@ -168,35 +167,13 @@ impl WheelOdometry {
             } else {
                 self.last_yaw_rate_radps
             };
-            let dyaw = rate * dt;
-            let ds = self.last_speed_mps * dt;
-            let mid = self.pose.yaw_rad + 0.5 * dyaw;
-            return Pose2::new(
-                self.pose.x_m + ds * mid.cos(),
-                self.pose.y_m + ds * mid.sin(),
-                wrap_angle(self.pose.yaw_rad + dyaw),
-            );
+            return arc_step(self.pose, self.last_speed_mps * dt, rate * dt);
         }
-        let i = self.history.partition_point(|(t, _)| *t < stamp_s);
-        if i == 0 {
-            return self.history.front().map_or(self.pose, |(_, p)| *p);
-        }
-        let (t0, a) = self.history[i - 1];
-        let (t1, b) = self.history[i];
-        let k = (stamp_s - t0) / (t1 - t0);
-        let dyaw = wrap_angle(b.yaw_rad - a.yaw_rad);
-        Pose2::new(
-            a.x_m + k * (b.x_m - a.x_m),
-            a.y_m + k * (b.y_m - a.y_m),
-            wrap_angle(a.yaw_rad + k * dyaw),
-        )
+        self.history.at(stamp_s).unwrap_or(self.pose)
     }
 
     fn remember(&mut self) {
-        self.history.push_back((self.stamp_s, self.pose));
-        while self.history.front().is_some_and(|(t, _)| self.stamp_s - *t > HISTORY_S) {
-            self.history.pop_front();
-        }
+        self.history.push(self.stamp_s, self.pose);
     }
 
     /// `odom_from_base` at [`stamp_s`](Self::stamp_s).
@@ -303,12 +280,7 @@ impl WheelOdometry {
         } else {
             dyaw_wheels
         };
-        let mid = self.pose.yaw_rad + 0.5 * dyaw;
-        self.pose = Pose2::new(
-            self.pose.x_m + ds * mid.cos(),
-            self.pose.y_m + ds * mid.sin(),
-            wrap_angle(self.pose.yaw_rad + dyaw),
-        );
+        self.pose = arc_step(self.pose, ds, dyaw);
         self.last_ticks = Some(*t);
         self.stamp_s = t.stamp_s;
         self.gyro_yaw_rad = 0.0;
@@ -318,6 +290,16 @@ impl WheelOdometry {
         self.remember();
         Ok(self.pose)
     }
+}
+
+/// `pose` moved `ds_m` along its mid-interval heading while turning `dyaw_rad`.
+fn arc_step(pose: Pose2, ds_m: f64, dyaw_rad: f64) -> Pose2 {
+    let mid = pose.yaw_rad + 0.5 * dyaw_rad;
+    Pose2::new(
+        pose.x_m + ds_m * mid.cos(),
+        pose.y_m + ds_m * mid.sin(),
+        wrap_angle(pose.yaw_rad + dyaw_rad),
+    )
 }
 
 #[cfg(test)]
