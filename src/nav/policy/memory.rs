@@ -22,6 +22,7 @@
 //! Pure: plain data in and out, no clock (time comes in as `dt_s`).
 
 use crate::nav::morp::{LaneResult, LaneStop};
+use crate::nav::policy::PolicyInput;
 
 /// One remembered obstacle point in `base_link`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -136,6 +137,22 @@ impl ObstacleMemory {
             .filter(|p| p.x_m > 0.0 && (p.y_m - lane.offset_m).abs() <= half_width_m)
             .map(|p| p.x_m)
             .min_by(f64::total_cmp)
+    }
+
+    /// One decision's update: [`advance`](Self::advance) by the measured velocity over
+    /// `input.dt_s`, then [`observe`](Self::observe) the new lanes.
+    pub fn track(&mut self, input: &PolicyInput, max_age_s: f64, max_range_m: f64, blind_m: f64) {
+        let v = input.velocity_now;
+        self.advance(v.linear_mps, v.angular_radps, input.dt_s, max_age_s, max_range_m);
+        self.observe(input.lanes, blind_m, max_range_m);
+    }
+
+    /// Where `lane` ends with memory folded in, when memory changes it: the nearest remembered
+    /// point in its strip, if the lane is free or the point is nearer than its dead-end (the
+    /// obstacle is in the blind zone just ahead, or the lane sees past it through a gap).
+    pub fn lane_stop(&self, lane: &LaneResult, half_width_m: f64) -> Option<f64> {
+        self.nearest_in_lane(lane, half_width_m)
+            .filter(|&r| lane.dead_end.reason == LaneStop::Free || r < lane.dead_end.range_m)
     }
 
     /// Whether the footprint, grown by `margin_m` a side, stays off every remembered point

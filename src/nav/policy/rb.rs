@@ -342,16 +342,10 @@ impl MorpRb {
             self.memory.clear();
             return;
         }
-        let v = input.velocity_now;
-        self.memory
-            .advance(v.linear_mps, v.angular_radps, input.dt_s, p.memory_s, p.memory_range_m);
-        self.memory.observe(input.lanes, p.memory_blind_m, p.memory_range_m);
+        self.memory.track(input, p.memory_s, p.memory_range_m, p.memory_blind_m);
         let half = lane_half_width(input.lanes);
         for lane in seen.iter_mut() {
-            let Some(r) = self.memory.nearest_in_lane(lane, half) else {
-                continue;
-            };
-            if lane.dead_end.reason == LaneStop::Free || r < lane.dead_end.range_m {
+            if let Some(r) = self.memory.lane_stop(lane, half) {
                 lane.dead_end.range_m = r;
                 lane.dead_end.lateral_m = lane.offset_m;
                 lane.dead_end.reason = LaneStop::ObstacleRising;

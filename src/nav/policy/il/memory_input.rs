@@ -14,7 +14,7 @@
 //! native-memory student would have seen.
 
 use super::layout::MemorySpec;
-use crate::nav::morp::{LaneResult, LaneStop};
+use crate::nav::morp::LaneResult;
 use crate::nav::policy::memory::{lane_half_width, LaneView, ObstacleMemory};
 use crate::nav::policy::PolicyInput;
 
@@ -39,10 +39,7 @@ impl MemoryInput {
 
     /// Moves the memory by this decision's motion, folds in its lanes and encodes both blocks.
     pub fn update(&mut self, spec: &MemorySpec, input: &PolicyInput) {
-        let v = input.velocity_now;
-        self.memory
-            .advance(v.linear_mps, v.angular_radps, input.dt_s, spec.memory_s, spec.range_m);
-        self.memory.observe(input.lanes, spec.blind_m, spec.range_m);
+        self.memory.track(input, spec.memory_s, spec.range_m, spec.blind_m);
         self.encode(spec, input.lanes);
     }
 
@@ -50,13 +47,11 @@ impl MemoryInput {
     pub fn encode(&mut self, spec: &MemorySpec, lanes: &[LaneResult]) {
         let half = lane_half_width(lanes);
         self.seen_m.clear();
-        self.seen_m.extend(lanes.iter().map(|lane| {
-            let own = lane.dead_end.range_m;
-            match self.memory.nearest_in_lane(lane, half) {
-                Some(r) if lane.dead_end.reason == LaneStop::Free || r < own => r,
-                _ => own,
-            }
-        }));
+        self.seen_m.extend(
+            lanes
+                .iter()
+                .map(|lane| self.memory.lane_stop(lane, half).unwrap_or(lane.dead_end.range_m)),
+        );
         let k = spec.sectors_per_side();
         self.sectors_m.clear();
         self.sectors_m.resize(2 * k, spec.range_m);
@@ -88,7 +83,7 @@ mod tests {
     use super::*;
     use crate::hw::VelocityCommand;
     use crate::nav::geom::Point2;
-    use crate::nav::morp::DeadEnd;
+    use crate::nav::morp::{DeadEnd, LaneStop};
 
     /// 7 lanes 0.09 m apart, free to 3 m except `blocked` (lane index, range).
     fn lanes(blocked: &[(usize, f64)]) -> Vec<LaneResult> {
