@@ -608,9 +608,7 @@ impl Localizer {
             if m > 0.0 {
                 w_avg += w * (sum / m).exp();
             }
-            if !self.rays.is_empty() {
-                sum += ray_cost * self.blocked_rays(pose) as f64;
-            }
+            sum += self.free_space_log_cost(pose, ray_cost);
             best = best.max(sum);
             self.log_l.push(sum);
         }
@@ -1007,6 +1005,15 @@ impl Localizer {
         true
     }
 
+    /// The free-space rays' share of `pose`'s log-likelihood: `ray_cost` (from
+    /// [`Self::blocked_ray_log_cost`]) per ray the map blocks; 0 without rays.
+    fn free_space_log_cost(&self, pose: &Pose2, ray_cost: f64) -> f64 {
+        if self.rays.is_empty() {
+            return 0.0;
+        }
+        ray_cost * self.blocked_rays(pose) as f64
+    }
+
     /// The summed likelihood-field log-likelihood of `pts` (base frame) seen from `pose`.
     fn scan_log_likelihood(&self, pts: &[Point2<f64>], pose: &Pose2) -> f64 {
         let (s, c) = pose.yaw_rad.sin_cos();
@@ -1083,10 +1090,8 @@ impl Localizer {
             {
                 continue;
             }
-            let mut log_l = self.scan_log_likelihood(&self.points, &pose);
-            if !self.rays.is_empty() {
-                log_l += self.blocked_ray_log_cost() * self.blocked_rays(&pose) as f64;
-            }
+            let log_l = self.scan_log_likelihood(&self.points, &pose)
+                + self.free_space_log_cost(&pose, self.blocked_ray_log_cost());
             let log_prior = match self.operator_prior {
                 Some((g, sxy, syaw)) => {
                     let d2 = (pose.x_m - g.x_m).powi(2) + (pose.y_m - g.y_m).powi(2);
