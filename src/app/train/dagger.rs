@@ -24,7 +24,7 @@ use crate::nav::geom::Pose2;
 use crate::nav::policy::il::{IlNet, LayoutSpec, MemoryInput, MemorySpec, MorpIl};
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
-use super::demos::NativeDemoWriter;
+use super::demos::{NativeDemoWriter, NativeRow};
 use super::expert::{ExpertParams, PrivilegedExpert};
 
 #[derive(Debug)]
@@ -59,23 +59,22 @@ impl LocalPolicy for LabellingPolicy {
         let label = cell.label;
         let ranges: Vec<f64> = input.lanes.iter().map(|l| l.dead_end.range_m).collect();
         let t = cell.t_s;
-        match &mut self.memory {
+        let (seen_m, sectors_m): (&[f64], &[f64]) = match &mut self.memory {
             Some((spec, m)) => {
                 m.update(spec, input);
-                cell.writer.push_memory(
-                    t,
-                    input.goal_in_robot,
-                    input.last_command,
-                    label,
-                    &ranges,
-                    &m.seen_m,
-                    &m.sectors_m,
-                );
+                (&m.seen_m, &m.sectors_m)
             }
-            None => cell
-                .writer
-                .push(t, input.goal_in_robot, input.last_command, label, &ranges),
-        }
+            None => (&[], &[]),
+        };
+        cell.writer.push(&NativeRow {
+            t_s: t,
+            goal_in_robot: input.goal_in_robot,
+            cmd: input.last_command,
+            label,
+            ranges_m: &ranges,
+            seen_m,
+            sectors_m,
+        });
         // The student decides every step (its history must see every state), even when the
         // expert's command is the one executed.
         let student = self.student.as_mut().map(|s| s.decide(input));

@@ -383,6 +383,21 @@ pub fn load_demos(paths: &[PathBuf], spec_for_native: Option<&LayoutSpec>) -> an
         .collect()
 }
 
+/// One decision as [`NativeDemoWriter::push`] writes it.
+#[derive(Debug, Clone, Copy)]
+pub struct NativeRow<'a> {
+    pub t_s: f64,
+    pub goal_in_robot: Point2<f64>,
+    /// The command in effect.
+    pub cmd: VelocityCommand,
+    /// The command to learn.
+    pub label: VelocityCommand,
+    pub ranges_m: &'a [f64],
+    /// The native-memory columns (empty for a plain native file).
+    pub seen_m: &'a [f64],
+    pub sectors_m: &'a [f64],
+}
+
 /// Writes native demonstrations, one row per decision.
 #[derive(Debug, Clone)]
 pub struct NativeDemoWriter {
@@ -392,7 +407,7 @@ pub struct NativeDemoWriter {
 
 impl NativeDemoWriter {
     /// A file of `lanes` lanes; with `sectors > 0` every row also holds the memory-folded lanes
-    /// and `sectors` side sectors ([`NativeDemoWriter::push_memory`]).
+    /// and `sectors` side sectors ([`NativeDemoWriter::push`]).
     pub fn new(lanes: usize, sectors: usize) -> Self {
         let mut text = format!("{NATIVE_MAGIC},goal_x_m,goal_y_m,cmd_v_mps,cmd_w_radps,label_v_mps,label_w_radps");
         for k in 0..lanes {
@@ -410,29 +425,18 @@ impl NativeDemoWriter {
         Self { text, rows: 0 }
     }
 
-    pub fn push(
-        &mut self,
-        t_s: f64,
-        goal_in_robot: Point2<f64>,
-        cmd: VelocityCommand,
-        label: VelocityCommand,
-        ranges_m: &[f64],
-    ) {
-        self.push_memory(t_s, goal_in_robot, cmd, label, ranges_m, &[], &[]);
-    }
-
-    /// A row with the memory columns (give as many as the header names).
-    #[allow(clippy::too_many_arguments)]
-    pub fn push_memory(
-        &mut self,
-        t_s: f64,
-        goal_in_robot: Point2<f64>,
-        cmd: VelocityCommand,
-        label: VelocityCommand,
-        ranges_m: &[f64],
-        seen_m: &[f64],
-        sectors_m: &[f64],
-    ) {
+    /// Appends one decision (give as many memory values as the header names; none for a
+    /// plain native file).
+    pub fn push(&mut self, row: &NativeRow) {
+        let NativeRow {
+            t_s,
+            goal_in_robot,
+            cmd,
+            label,
+            ranges_m,
+            seen_m,
+            sectors_m,
+        } = *row;
         let _ = write!(
             self.text,
             "{t_s:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
@@ -511,13 +515,15 @@ mod tests {
     fn native_round_trip_and_labels_are_per_row() {
         let mut w = NativeDemoWriter::new(3, 0);
         for i in 0..6 {
-            w.push(
-                i as f64 * 0.1,
-                Point2::new(2.0, 0.5),
-                VelocityCommand::new(0.1, 0.0),
-                VelocityCommand::new(0.2, i as f64 * 0.1),
-                &[1.0, 2.0, f64::NAN],
-            );
+            w.push(&NativeRow {
+                t_s: i as f64 * 0.1,
+                goal_in_robot: Point2::new(2.0, 0.5),
+                cmd: VelocityCommand::new(0.1, 0.0),
+                label: VelocityCommand::new(0.2, i as f64 * 0.1),
+                ranges_m: &[1.0, 2.0, f64::NAN],
+                seen_m: &[],
+                sectors_m: &[],
+            });
         }
         let d = parse_demo(w.text(), Path::new("n.csv"), None).unwrap();
         assert_eq!(d.layout, InputLayout::Native);
@@ -540,15 +546,15 @@ mod tests {
         let spec = LayoutSpec::native_memory(2, 3, mem);
         let mut w = NativeDemoWriter::new(3, spec.sectors());
         for i in 0..3 {
-            w.push_memory(
-                i as f64 * 0.1,
-                Point2::new(2.0, 0.5),
-                VelocityCommand::new(0.1, 0.0),
-                VelocityCommand::new(0.2, 0.1),
-                &[3.0, 3.0, 3.0],
-                &[3.0, 0.3, 3.0],
-                &[1.5, 0.8, 1.5, 1.5],
-            );
+            w.push(&NativeRow {
+                t_s: i as f64 * 0.1,
+                goal_in_robot: Point2::new(2.0, 0.5),
+                cmd: VelocityCommand::new(0.1, 0.0),
+                label: VelocityCommand::new(0.2, 0.1),
+                ranges_m: &[3.0, 3.0, 3.0],
+                seen_m: &[3.0, 0.3, 3.0],
+                sectors_m: &[1.5, 0.8, 1.5, 1.5],
+            });
         }
         let d = parse_demo(w.text(), Path::new("m.csv"), Some(&spec)).unwrap();
         assert_eq!(d.layout, InputLayout::NativeMemory);
@@ -565,13 +571,15 @@ mod tests {
         );
         // ... but a file without memory columns cannot feed a native-memory model.
         let mut plain = NativeDemoWriter::new(3, 0);
-        plain.push(
-            0.0,
-            Point2::new(2.0, 0.5),
-            VelocityCommand::STOP,
-            VelocityCommand::STOP,
-            &[1.0; 3],
-        );
+        plain.push(&NativeRow {
+            t_s: 0.0,
+            goal_in_robot: Point2::new(2.0, 0.5),
+            cmd: VelocityCommand::STOP,
+            label: VelocityCommand::STOP,
+            ranges_m: &[1.0; 3],
+            seen_m: &[],
+            sectors_m: &[],
+        });
         let e = parse_demo(plain.text(), Path::new("p.csv"), Some(&spec))
             .unwrap_err()
             .to_string();
