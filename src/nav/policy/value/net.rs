@@ -140,6 +140,40 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// SARL's attention scores `mlp([e_i, mean_j e_j])` for `b` crowds of `n` embeddings
+    /// `e` (`[b*n, 100]`) -> `[b, n]`. The first layer's weight `[100, 200]` is applied as its
+    /// two halves: the embedding half per human, the mean half once per crowd and broadcast.
+    /// The same sums as multiplying the concatenation, in a sixth fewer multiply-adds and
+    /// without building the `[b*n, 200]` input.
+    fn forward_attention(&self, e: &Tensor, b: usize, n: usize) -> candle_core::Result<Tensor> {
+        let (w, bias) = &self.layers[0];
+        let w = w.as_tensor();
+        let dim = e.dim(1)?;
+        let global = e.reshape((b, n, dim))?.mean(1)?; // [b, dim]
+        let per_human = e.matmul(&w.narrow(1, 0, dim)?.t()?)?; // [b*n, out]
+        let per_crowd = global
+            .matmul(&w.narrow(1, dim, dim)?.t()?)?
+            .broadcast_add(bias.as_tensor())?; // [b, out]
+        let out = per_human.dim(1)?;
+        let mut h = per_human
+            .reshape((b, n, out))?
+            .broadcast_add(&per_crowd.unsqueeze(1)?)?
+            .reshape((b * n, out))?;
+        let last = self.layers.len() - 1;
+        if last > 0 || self.last_relu {
+            h = h.relu()?;
+        }
+        for (k, (w, b)) in self.layers.iter().enumerate().skip(1) {
+            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+            if k < last || self.last_relu {
+                h = h.relu()?;
+            }
+        }
+        h.reshape((b, n))
+    }
+}
+
 /// A CADRL or SARL value network with its metadata.
 #[derive(Debug, Clone)]
 pub struct ValueNet {
@@ -293,10 +327,7 @@ impl ValueNet {
                 let flat = x.reshape((b * n, d))?;
                 let e = self.parts[0].forward(&flat)?; // [b*n, 100]
                 let h = self.parts[1].forward(&e)?; // [b*n, 50]
-                let e3 = e.reshape((b, n, 100))?;
-                let global = e3.mean_keepdim(1)?.broadcast_as((b, n, 100))?;
-                let att_in = Tensor::cat(&[&e3, &global.contiguous()?], 2)?.reshape((b * n, 200))?;
-                let scores = self.parts[2].forward(&att_in)?.reshape((b, n))?;
+                let scores = self.parts[2].forward_attention(&e, b, n)?; // [b, n]
                 let weights = candle_nn::ops::softmax(&scores, D::Minus1)?; // [b, n]
                 let feature = h.reshape((b, n, 50))?.broadcast_mul(&weights.unsqueeze(2)?)?.sum(1)?; // [b, 50]
                 let self_state = x.narrow(1, 0, 1)?.narrow(2, 0, SELF_DIM)?.reshape((b, SELF_DIM))?;

@@ -339,3 +339,88 @@ fn kinds_parse_and_refuse_unknown() {
     assert_eq!(Kind::parse("sarl").unwrap(), Kind::Sarl);
     assert!(Kind::parse("lstm-rl").unwrap_err().to_string().contains("lstm-rl"));
 }
+
+/// SARL's forward against a plain reference written from the architecture's definition (the
+/// attention MLP applied to the concatenation `[e_i, mean(e)]`), so the factored first
+/// attention layer cannot drift from it.
+#[test]
+fn sarl_matches_a_plain_reference_forward() {
+    // Fresh weights, with the attention and the per-human features scaled up: at PyTorch's
+    // initialisation the softmax is nearly uniform and the humans' features alike, so the
+    // value would hardly depend on the attention at all.
+    let fresh = ValueNet::init(meta(Kind::Sarl), 21).unwrap();
+    let t: HashMap<String, Tensor> = fresh
+        .tensors()
+        .into_iter()
+        .map(|(name, w)| {
+            let gain = if name.starts_with("attention") {
+                8.0
+            } else if name.starts_with("mlp2") {
+                4.0
+            } else {
+                1.0
+            };
+            let scaled = (w * gain).unwrap();
+            (name, scaled)
+        })
+        .collect();
+    let net = ValueNet::from_tensors(meta(Kind::Sarl), &t).unwrap();
+    let layer = |name: &str| -> (Vec<Vec<f32>>, Vec<f32>) {
+        (
+            t[&format!("{name}.weight")].to_vec2::<f32>().unwrap(),
+            t[&format!("{name}.bias")].to_vec1::<f32>().unwrap(),
+        )
+    };
+    let dense = |x: &[f32], name: &str, relu: bool| -> Vec<f32> {
+        let (w, b) = layer(name);
+        w.iter()
+            .zip(&b)
+            .map(|(row, bias)| {
+                let v = row.iter().zip(x).map(|(a, b)| a * b).sum::<f32>() + bias;
+                if relu {
+                    v.max(0.0)
+                } else {
+                    v
+                }
+            })
+            .collect()
+    };
+    let mlp = |x: &[f32], part: &str, layers: usize, last_relu: bool| -> Vec<f32> {
+        let mut h = x.to_vec();
+        for k in 0..layers {
+            h = dense(&h, &format!("{part}.{k}"), k + 1 < layers || last_relu);
+        }
+        h
+    };
+    let s = robot_at_origin();
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let humans: Vec<HumanState> = (0..4)
+        .map(|_| HumanState {
+            px: rng.random_range(-3.0..3.0),
+            py: rng.random_range(-3.0..3.0),
+            vx: rng.random_range(-1.0..1.0),
+            vy: rng.random_range(-1.0..1.0),
+            radius_m: 0.3,
+        })
+        .collect();
+    let joints: Vec<Vec<f32>> = humans.iter().map(|h| rotate(&s, h, true).to_vec()).collect();
+    let e: Vec<Vec<f32>> = joints.iter().map(|j| mlp(j, "mlp1", 2, true)).collect();
+    let hs: Vec<Vec<f32>> = e.iter().map(|x| mlp(x, "mlp2", 2, false)).collect();
+    let mean: Vec<f32> = (0..100)
+        .map(|k| e.iter().map(|x| x[k]).sum::<f32>() / e.len() as f32)
+        .collect();
+    let scores: Vec<f32> = e
+        .iter()
+        .map(|x| mlp(&[x.as_slice(), &mean].concat(), "attention", 3, false)[0])
+        .collect();
+    let top = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let z: f32 = scores.iter().map(|v| (v - top).exp()).sum();
+    let feature: Vec<f32> = (0..50)
+        .map(|k| hs.iter().zip(&scores).map(|(h, sc)| h[k] * (sc - top).exp() / z).sum())
+        .collect();
+    let want = mlp(&[&joints[0][..SELF_DIM], feature.as_slice()].concat(), "mlp3", 4, false)[0];
+    let flat: Vec<f32> = joints.concat();
+    let got = net.values(&flat, 1, humans.len()).unwrap()[0];
+    assert!((got - want).abs() < 1e-4 * want.abs().max(1.0), "{got} vs {want}");
+}
