@@ -7,7 +7,7 @@ use std::path::Path;
 use dpoom::app::bench_nav::suites::build_suite;
 use dpoom::app::bench_nav::{load_policy_model, run_one, run_suite, NavBenchArgs, PolicyModel};
 use dpoom::app::episode::{EpisodeParams, Outcome};
-use dpoom::app::train::rl::{load_value_model, save_value_model, train, TrainRlArgs};
+use dpoom::app::train::rl::{load_value_model, save_value_model, train, Control, Phase, TrainRlArgs};
 use dpoom::config::Config;
 use dpoom::nav::policy::value::net::ValueNet;
 use dpoom::nav::policy::value::{rotate, HumanState, SelfState};
@@ -34,6 +34,9 @@ fn schedule(policy: &str, il_episodes: usize, il_epochs: usize, rl_episodes: usi
         eval_every: 0,
         eval_episodes: 20,
         checkpoint_every: 0,
+        state: None,
+        resume: None,
+        threads: 1,
         seed: 7,
         curves: None,
     }
@@ -62,10 +65,17 @@ fn bench_args(policy: &str, model: &Path, suite: &str, episodes: usize) -> NavBe
 /// saved and loaded, and the benchmark runs it deterministically.
 #[test]
 fn cadrl_learns_from_orca_and_runs_in_the_benchmark() {
-    let untrained = train(&schedule("cadrl", 0, 0, 0), None, &mut |_| {}).unwrap();
+    let untrained = train(&schedule("cadrl", 0, 0, 0), None, None, Control::default(), &mut |_| {}).unwrap();
     assert!(untrained.evals.is_empty(), "no phase ran, so no validation");
-    let il = train(&schedule("cadrl", 100, 4, 0), None, &mut |_| {}).unwrap();
-    assert!(il.curve.len() == 4 && il.curve.iter().all(|r| r.phase == "il"));
+    let il = train(
+        &schedule("cadrl", 100, 4, 0),
+        None,
+        None,
+        Control::default(),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(il.curve.len() == 4 && il.curve.iter().all(|r| r.phase == Phase::Il));
     assert!(il.curve[3].loss < il.curve[0].loss, "the imitation loss falls");
     let value = |net: &ValueNet, robot_y: f64, human: (f64, f64)| {
         let s = SelfState {
@@ -100,6 +110,8 @@ fn cadrl_learns_from_orca_and_runs_in_the_benchmark() {
     let rl = train(
         &schedule("cadrl", 0, 0, 4),
         Some(il.net.deep_copy().unwrap()),
+        None,
+        Control::default(),
         &mut |_| {},
     )
     .unwrap();
@@ -132,7 +144,9 @@ fn cadrl_learns_from_orca_and_runs_in_the_benchmark() {
 /// obstacle pipeline, and runs the CrowdNav unicycle on rendered depth.
 #[test]
 fn sarl_runs_on_the_dpoom_camera_and_in_crowdnav_depth() {
-    let net = train(&schedule("sarl", 0, 0, 0), None, &mut |_| {}).unwrap().net;
+    let net = train(&schedule("sarl", 0, 0, 0), None, None, Control::default(), &mut |_| {})
+        .unwrap()
+        .net;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sarl.safetensors");
     save_value_model(&net, &path).unwrap();

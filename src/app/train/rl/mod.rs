@@ -34,7 +34,7 @@ use candle_core::{Device, Tensor, Var};
 use clap::Args;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::app::bench_nav::crowdnav::{clamp_speed, generate_case, CrowdEnv, CrowdNavParams, Layout};
 use crate::app::episode::Outcome;
@@ -92,9 +92,23 @@ pub struct TrainRlArgs {
     pub eval_every: usize,
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
-    /// Episodes between checkpoints written over `--out` (0: only at the end).
+    /// Episodes between checkpoints: the model written over `--out` and the run's state over
+    /// `--state` (0: only at the end, or when stopped).
     #[arg(long, default_value_t = 1000)]
     pub checkpoint_every: usize,
+    /// Where the run's resumable state goes (network, target network, optimiser, replay memory,
+    /// random generator, curves): at every checkpoint and when the run is stopped by Ctrl-C or
+    /// SIGTERM. Default: `--out` with the extension `train-state`. Removed when the run ends.
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    /// Continue a stopped run from its state file, exactly where it stopped. Give the same
+    /// schedule flags as the original command (a changed one is refused, named).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Threads for candle's matrix products. One is fastest for these small networks (and
+    /// leaves the other core free): two took 62 s where one took 48 s on a 2-core machine.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
     #[arg(long, default_value_t = 42)]
     pub seed: u64,
     /// Folder for the training curves (CSV + SVG).
@@ -108,6 +122,8 @@ pub const TRAIN_CASE_BASE: u64 = 100_000;
 pub const VAL_CASE_BASE: u64 = 50_000;
 /// CrowdNav's default number of imitation episodes.
 pub const IL_EPISODES: usize = 3000;
+
+pub mod state;
 
 /// The replay memory: rotated joint states `[humans x 13]` and value targets.
 #[derive(Debug, Clone)]
@@ -182,6 +198,31 @@ impl MomentumSgd {
             lr,
             momentum,
         }
+    }
+
+    /// The momentum buffers, one per parameter (`None` before its first step).
+    pub fn velocities(&self) -> &[Option<Tensor>] {
+        &self.velocity
+    }
+
+    /// Restores momentum buffers saved by [`MomentumSgd::velocities`]; shapes are checked.
+    pub fn set_velocities(&mut self, velocity: Vec<Option<Tensor>>) -> anyhow::Result<()> {
+        if velocity.len() != self.vars.len() {
+            bail!("{} momentum buffers for {} parameters", velocity.len(), self.vars.len());
+        }
+        for (k, (v, var)) in velocity.iter().zip(&self.vars).enumerate() {
+            if let Some(v) = v {
+                if v.dims() != var.dims() {
+                    bail!(
+                        "momentum buffer {k}: shape {:?}, its parameter has {:?}",
+                        v.dims(),
+                        var.dims()
+                    );
+                }
+            }
+        }
+        self.velocity = velocity;
+        Ok(())
     }
 
     /// One step on the MSE of `net` over `(x, y)`; returns the loss.
@@ -294,10 +335,27 @@ fn td_targets(r: &Rollout, target: &ValueNet, humans: usize, gamma_bar: f64) -> 
         .collect())
 }
 
+/// Which stage a curve row belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    Il,
+    Rl,
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Phase::Il => "il",
+            Phase::Rl => "rl",
+        })
+    }
+}
+
 /// One row of the training curve.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CurveRow {
-    pub phase: &'static str,
+    pub phase: Phase,
     pub episode: usize,
     pub epsilon: f64,
     pub outcome: Outcome,
@@ -307,7 +365,7 @@ pub struct CurveRow {
 }
 
 /// One validation run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     pub episode: usize,
     pub success_rate: f64,
@@ -352,6 +410,20 @@ pub struct RlReport {
     pub net: ValueNet,
     pub curve: Vec<CurveRow>,
     pub evals: Vec<EvalRow>,
+    /// `Some(episodes done)` when the run was stopped before the end of its schedule (its state
+    /// was written to continue from); `None` when it ran to the end.
+    pub stopped_at: Option<usize>,
+    /// Wall time of the whole run, every resumed part included, seconds.
+    pub wall_s: f64,
+}
+
+/// How a run is steered from outside: where its resumable state goes and when to stop early.
+#[derive(Default)]
+pub struct Control<'a> {
+    /// Written at every checkpoint and when stopped (see [`state`]); `None`: not written.
+    pub state_path: Option<&'a Path>,
+    /// Set (by a signal) to stop after the current RL episode, with the state written.
+    pub stop: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 fn check_args(a: &TrainRlArgs) -> anyhow::Result<()> {
@@ -377,6 +449,9 @@ fn check_args(a: &TrainRlArgs) -> anyhow::Result<()> {
     if a.batch == 0 || a.capacity == 0 {
         bail!("--batch and --capacity must be at least 1");
     }
+    if a.threads == 0 {
+        bail!("--threads must be at least 1");
+    }
     Ok(())
 }
 
@@ -387,26 +462,182 @@ fn epoch_batches(n: usize, batch: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<usize>
     idx.chunks(batch).map(<[usize]>::to_vec).collect()
 }
 
-/// Runs the whole schedule. `progress` gets a line per episode or epoch.
-pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnMut(&str)) -> anyhow::Result<RlReport> {
+/// A run between RL episodes: everything the rest of the schedule depends on. [`state`]
+/// writes and reads it, so a stopped run continues exactly as if it had not stopped.
+pub(crate) struct RlRun {
+    pub(crate) schedule: state::Schedule,
+    pub(crate) net: ValueNet,
+    /// The target network `V'` of the TD targets.
+    pub(crate) target: ValueNet,
+    pub(crate) opt: MomentumSgd,
+    pub(crate) memory: Memory,
+    pub(crate) rng: ChaCha8Rng,
+    /// The next training case's index.
+    pub(crate) case: u64,
+    pub(crate) episodes_done: usize,
+    pub(crate) curve: Vec<CurveRow>,
+    pub(crate) evals: Vec<EvalRow>,
+    /// Wall time of the parts of the run before this process, seconds.
+    pub(crate) wall_before_s: f64,
+}
+
+/// Runs the whole schedule, or the rest of it from `resume`. `progress` gets a line per
+/// episode or epoch.
+pub fn train(
+    args: &TrainRlArgs,
+    start: Option<ValueNet>,
+    resume: Option<PathBuf>,
+    control: Control<'_>,
+    progress: &mut dyn FnMut(&str),
+) -> anyhow::Result<RlReport> {
     check_args(args)?;
-    let kind = Kind::parse(&args.policy)?;
+    let began = Instant::now();
     let p = CrowdNavParams::default();
+    let schedule = state::Schedule::of(args, start.is_some())?;
+    let mut run = match resume {
+        Some(path) => {
+            let run = state::load(&path, &schedule)?;
+            progress(&format!(
+                "resumed {} at RL episode {}/{} ({} states in memory, {:.0} s of training before)",
+                path.display(),
+                run.episodes_done,
+                schedule.rl_episodes,
+                run.memory.len(),
+                run.wall_before_s
+            ));
+            run
+        }
+        None => imitation(&schedule, start, &p, args.eval_episodes, progress)?,
+    };
     let humans = p.human_num;
-    let il_episodes = args
-        .il_episodes
-        .unwrap_or(if start.is_some() { 0 } else { IL_EPISODES });
-    let source = format!(
-        "dpoom train-rl --policy {} --il-episodes {il_episodes} --il-epochs {} --rl-episodes {} --train-batches {} \
-         --batch {} --seed {} (CrowdNav circle crossing, holonomic, perfect perception)",
-        kind.name(),
-        args.il_epochs,
-        args.rl_episodes,
-        args.train_batches,
-        args.batch,
-        args.seed
-    );
-    let net = match start {
+    let gamma_bar = args.gamma.powf(p.time_step_s * p.robot_v_pref_mps);
+    let mut scratch = Vec::new();
+    let wall = |run: &RlRun| run.wall_before_s + began.elapsed().as_secs_f64();
+
+    // 2. Reinforcement learning.
+    let policy = ValuePolicy::new(run.net.clone(), p.robot_v_pref_mps);
+    let mut recent: std::collections::VecDeque<Outcome> = run
+        .curve
+        .iter()
+        .filter(|r| r.phase == Phase::Rl)
+        .rev()
+        .take(100)
+        .map(|r| r.outcome)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    while run.episodes_done < args.rl_episodes {
+        let episode = run.episodes_done + 1;
+        let frac = ((episode - 1) as f64 / args.epsilon_decay.max(1) as f64).min(1.0);
+        let epsilon = args.epsilon_start + (args.epsilon_end - args.epsilon_start) * frac;
+        let r = rollout(
+            &p,
+            run.case,
+            &mut Driver::Value {
+                policy: &policy,
+                epsilon,
+                rng: &mut run.rng,
+            },
+            &mut scratch,
+        )?;
+        run.case += 1;
+        if matches!(r.outcome, Outcome::Success | Outcome::Collision) {
+            let targets = td_targets(&r, &run.target, humans, gamma_bar)?;
+            for (s, v) in r.states.iter().zip(targets) {
+                run.memory.push(s.clone(), v as f32);
+            }
+        }
+        let mut sum = 0.0;
+        let mut done = 0;
+        if run.memory.len() >= args.batch {
+            for _ in 0..args.train_batches {
+                let idx: Vec<usize> = (0..args.batch)
+                    .map(|_| run.rng.random_range(0..run.memory.len()))
+                    .collect();
+                let (x, y) = run.memory.batch(&idx)?;
+                sum += run.opt.step(&run.net, &x, &y)? as f64;
+                done += 1;
+            }
+        }
+        let loss = if done > 0 { sum / done as f64 } else { f64::NAN };
+        recent.push_back(r.outcome);
+        if recent.len() > 100 {
+            recent.pop_front();
+        }
+        run.curve.push(CurveRow {
+            phase: Phase::Rl,
+            episode,
+            epsilon,
+            outcome: r.outcome,
+            time_s: r.time_s,
+            loss,
+        });
+        if episode % args.target_update.max(1) == 0 {
+            run.target.load_from(&run.net)?;
+        }
+        run.episodes_done = episode;
+        let rate = |o: Outcome| recent.iter().filter(|x| **x == o).count() as f64 / recent.len() as f64;
+        progress(&format!(
+            "rl: episode {episode}/{} eps {epsilon:.2} last-100 success {:.2} collision {:.2} loss {loss:.5}",
+            args.rl_episodes,
+            rate(Outcome::Success),
+            rate(Outcome::Collision)
+        ));
+        if args.eval_every > 0 && episode % args.eval_every == 0 && episode < args.rl_episodes {
+            let e = evaluate(&policy, &p, args.eval_episodes, episode)?;
+            progress(&format!(
+                "validation at {episode}: success {:.2} collision {:.2} timeout {:.2}",
+                e.success_rate, e.collision_rate, e.timeout_rate
+            ));
+            run.evals.push(e);
+        }
+        let stop = control
+            .stop
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
+        let checkpoint = args.checkpoint_every > 0 && episode % args.checkpoint_every == 0;
+        if checkpoint || (stop && episode < args.rl_episodes) {
+            if let Some(out) = &args.out {
+                save_value_model(&run.net, out)?;
+            }
+            if let Some(path) = control.state_path {
+                state::save(&run, wall(&run), path)?;
+            }
+        }
+        if stop && episode < args.rl_episodes {
+            return Ok(RlReport {
+                wall_s: wall(&run),
+                net: run.net,
+                curve: run.curve,
+                evals: run.evals,
+                stopped_at: Some(episode),
+            });
+        }
+    }
+    if args.rl_episodes > 0 {
+        run.evals
+            .push(evaluate(&policy, &p, args.eval_episodes, args.rl_episodes)?);
+    }
+    Ok(RlReport {
+        wall_s: wall(&run),
+        net: run.net,
+        curve: run.curve,
+        evals: run.evals,
+        stopped_at: None,
+    })
+}
+
+/// 1. Imitation of ORCA: the start of a run, up to its first RL episode.
+fn imitation(
+    schedule: &state::Schedule,
+    start: Option<ValueNet>,
+    p: &CrowdNavParams,
+    eval_episodes: usize,
+    progress: &mut dyn FnMut(&str),
+) -> anyhow::Result<RlRun> {
+    let kind = Kind::parse(&schedule.policy)?;
+    let source = schedule.source();
+    let mut net = match start {
         Some(n) => {
             if n.meta().kind != kind {
                 bail!("--init holds a {} network, not {}", n.meta().kind.name(), kind.name());
@@ -418,25 +649,23 @@ pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnM
                 v_pref_mps: p.robot_v_pref_mps,
                 ..ValueMeta::crowdnav(kind, &source)
             },
-            args.seed,
+            schedule.seed,
         )?,
     };
-    let mut net = net;
     net.meta_mut().source = source;
-    let gamma_bar = args.gamma.powf(p.time_step_s * p.robot_v_pref_mps);
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let mut memory = Memory::new(humans, args.capacity);
+    let gamma_bar = schedule.gamma.powf(p.time_step_s * p.robot_v_pref_mps);
+    let mut rng = ChaCha8Rng::seed_from_u64(schedule.seed);
+    let mut memory = Memory::new(p.human_num, schedule.capacity);
     let mut curve = Vec::new();
     let mut evals = Vec::new();
     let mut scratch = Vec::new();
     let mut case = TRAIN_CASE_BASE;
-
-    // 1. Imitation of ORCA.
+    let il_episodes = schedule.il_episodes;
     if il_episodes > 0 {
-        let demo = p.orca_agent(p.robot_radius_m + args.safety_space, p.robot_v_pref_mps);
+        let demo = p.orca_agent(p.robot_radius_m + schedule.safety_space, p.robot_v_pref_mps);
         let mut kept = 0;
         for k in 0..il_episodes {
-            let r = rollout(&p, case, &mut Driver::Orca(demo), &mut scratch)?;
+            let r = rollout(p, case, &mut Driver::Orca(demo), &mut scratch)?;
             case += 1;
             if matches!(r.outcome, Outcome::Success | Outcome::Collision) {
                 kept += 1;
@@ -455,111 +684,49 @@ pub fn train(args: &TrainRlArgs, start: Option<ValueNet>, progress: &mut dyn FnM
         if memory.is_empty() {
             bail!("the ORCA demonstrator produced no usable episode");
         }
-        let mut opt = MomentumSgd::new(net.vars(), args.il_lr, 0.9);
-        for epoch in 1..=args.il_epochs {
+        let mut opt = MomentumSgd::new(net.vars(), schedule.il_lr, 0.9);
+        for epoch in 1..=schedule.il_epochs {
             let mut sum = 0.0;
-            let batches = epoch_batches(memory.len(), args.batch, &mut rng);
+            let batches = epoch_batches(memory.len(), schedule.batch, &mut rng);
             for b in &batches {
                 let (x, y) = memory.batch(b)?;
                 sum += opt.step(&net, &x, &y)? as f64;
             }
             let loss = sum / batches.len().max(1) as f64;
             curve.push(CurveRow {
-                phase: "il",
+                phase: Phase::Il,
                 episode: epoch,
                 epsilon: 0.0,
                 outcome: Outcome::Success,
                 time_s: 0.0,
                 loss,
             });
-            progress(&format!("imitation: epoch {epoch}/{} loss {loss:.5}", args.il_epochs));
+            progress(&format!(
+                "imitation: epoch {epoch}/{} loss {loss:.5}",
+                schedule.il_epochs
+            ));
         }
         let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
-        let e = evaluate(&policy, &p, args.eval_episodes, 0)?;
+        let e = evaluate(&policy, p, eval_episodes, 0)?;
         progress(&format!(
             "validation after imitation: success {:.2} collision {:.2} timeout {:.2}",
             e.success_rate, e.collision_rate, e.timeout_rate
         ));
         evals.push(e);
     }
-
-    // 2. Reinforcement learning.
-    if args.rl_episodes > 0 {
-        let target = net.deep_copy()?;
-        let mut opt = MomentumSgd::new(net.vars(), args.rl_lr, 0.9);
-        let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
-        let mut recent: std::collections::VecDeque<Outcome> = std::collections::VecDeque::new();
-        for episode in 1..=args.rl_episodes {
-            let frac = ((episode - 1) as f64 / args.epsilon_decay.max(1) as f64).min(1.0);
-            let epsilon = args.epsilon_start + (args.epsilon_end - args.epsilon_start) * frac;
-            let r = rollout(
-                &p,
-                case,
-                &mut Driver::Value {
-                    policy: &policy,
-                    epsilon,
-                    rng: &mut rng,
-                },
-                &mut scratch,
-            )?;
-            case += 1;
-            if matches!(r.outcome, Outcome::Success | Outcome::Collision) {
-                let targets = td_targets(&r, &target, humans, gamma_bar)?;
-                for (s, v) in r.states.iter().zip(targets) {
-                    memory.push(s.clone(), v as f32);
-                }
-            }
-            let mut sum = 0.0;
-            let mut done = 0;
-            if memory.len() >= args.batch {
-                for _ in 0..args.train_batches {
-                    let idx: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..memory.len())).collect();
-                    let (x, y) = memory.batch(&idx)?;
-                    sum += opt.step(&net, &x, &y)? as f64;
-                    done += 1;
-                }
-            }
-            let loss = if done > 0 { sum / done as f64 } else { f64::NAN };
-            recent.push_back(r.outcome);
-            if recent.len() > 100 {
-                recent.pop_front();
-            }
-            curve.push(CurveRow {
-                phase: "rl",
-                episode,
-                epsilon,
-                outcome: r.outcome,
-                time_s: r.time_s,
-                loss,
-            });
-            if episode % args.target_update.max(1) == 0 {
-                target.load_from(&net)?;
-            }
-            let rate = |o: Outcome| recent.iter().filter(|x| **x == o).count() as f64 / recent.len() as f64;
-            progress(&format!(
-                "rl: episode {episode}/{} eps {epsilon:.2} last-100 success {:.2} collision {:.2} loss {loss:.5}",
-                args.rl_episodes,
-                rate(Outcome::Success),
-                rate(Outcome::Collision)
-            ));
-            if args.eval_every > 0 && episode % args.eval_every == 0 && episode < args.rl_episodes {
-                let e = evaluate(&policy, &p, args.eval_episodes, episode)?;
-                progress(&format!(
-                    "validation at {episode}: success {:.2} collision {:.2} timeout {:.2}",
-                    e.success_rate, e.collision_rate, e.timeout_rate
-                ));
-                evals.push(e);
-            }
-            if args.checkpoint_every > 0 && episode % args.checkpoint_every == 0 {
-                if let Some(out) = &args.out {
-                    save_value_model(&net, out)?;
-                }
-            }
-        }
-        let policy = ValuePolicy::new(net.clone(), p.robot_v_pref_mps);
-        evals.push(evaluate(&policy, &p, args.eval_episodes, args.rl_episodes)?);
-    }
-    Ok(RlReport { net, curve, evals })
+    Ok(RlRun {
+        target: net.deep_copy()?,
+        opt: MomentumSgd::new(net.vars(), schedule.rl_lr, 0.9),
+        net,
+        memory,
+        rng,
+        case,
+        episodes_done: 0,
+        curve,
+        evals,
+        wall_before_s: 0.0,
+        schedule: schedule.clone(),
+    })
 }
 
 /// The training curve as CSV.
@@ -595,7 +762,7 @@ pub fn evals_csv(rows: &[EvalRow]) -> String {
 /// An SVG of the RL phase: the success and collision rates over the last 100 episodes (green,
 /// red; 0..1) and the loss (black, scaled to its maximum), per episode.
 pub fn curve_svg(kind: &str, rows: &[CurveRow]) -> String {
-    let rl: Vec<&CurveRow> = rows.iter().filter(|r| r.phase == "rl").collect();
+    let rl: Vec<&CurveRow> = rows.iter().filter(|r| r.phase == Phase::Rl).collect();
     let n = rl.len().max(2);
     let (w, h, pad) = (640.0, 320.0, 40.0);
     let x = |i: usize| pad + (w - 2.0 * pad) * i as f64 / (n - 1) as f64;
@@ -644,17 +811,78 @@ pub fn load_value_model(path: &Path) -> anyhow::Result<ValueNet> {
     Ok(ValueNet::from_bytes(&bytes, &path.display().to_string())?)
 }
 
+/// The default state file of a run writing `out`: beside it, extension `train-state`.
+pub fn default_state_path(out: &Path) -> PathBuf {
+    out.with_extension("train-state")
+}
+
+/// Keeps glibc from returning every large buffer to the kernel. candle allocates a fresh
+/// buffer per operation; above 128 KiB glibc maps and unmaps each one, and the page faults and
+/// zeroing took 7 of 48 s of a short SARL run (sys time 7.2 -> 0.0 s, wall 48 -> 42 s with
+/// these thresholds). Training holds only a few tens of MB, so keeping them mapped is cheap.
+fn keep_large_allocations() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator tuning parameters; it is called before this command
+    // starts any thread of its own, and glibc serialises it against allocation anyway.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
+/// Sets the stop flag on the first Ctrl-C or SIGTERM (the run then writes its state after the
+/// current episode); a second one ends the process at once.
+fn stop_on_signal(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal watcher")?;
+    std::thread::Builder::new()
+        .name("train-rl-signals".into())
+        .spawn(move || {
+            rt.block_on(async move {
+                use tokio::signal::unix::{signal, SignalKind};
+                let (Ok(mut int), Ok(mut term)) = (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
+                else {
+                    return;
+                };
+                tokio::select! {
+                    _ = int.recv() => {}
+                    _ = term.recv() => {}
+                }
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                eprintln!("\nstopping after this episode (the state is written to resume from); again to quit now");
+                tokio::select! {
+                    _ = int.recv() => {}
+                    _ = term.recv() => {}
+                }
+                std::process::exit(130);
+            })
+        })
+        .context("starting the signal watcher")?;
+    Ok(())
+}
+
 pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
     let kind = Kind::parse(&args.policy)?;
+    check_args(args)?;
+    // candle reads RAYON_NUM_THREADS at every matrix product; set it before any thread starts.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
+    }
+    keep_large_allocations();
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| crate::app::bench_nav::default_value_model(kind));
+    let state_path = args.state.clone().unwrap_or_else(|| default_state_path(&out));
     let start = args.init.as_deref().map(load_value_model).transpose()?;
     let args = TrainRlArgs {
         out: Some(out.clone()),
         ..args.clone()
     };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    stop_on_signal(stop.clone())?;
     let tty = std::io::stderr().is_terminal();
     let wall = Instant::now();
     let mut last_print = Instant::now();
@@ -667,7 +895,11 @@ pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
             last_print = Instant::now();
         }
     };
-    let report = train(&args, start, &mut progress)?;
+    let control = Control {
+        state_path: Some(&state_path),
+        stop: Some(&stop),
+    };
+    let report = train(&args, start, args.resume.clone(), control, &mut progress)?;
     if tty {
         eprintln!();
     }
@@ -678,7 +910,26 @@ pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
         std::fs::write(dir.join("validation.csv"), evals_csv(&report.evals))?;
         std::fs::write(dir.join("curve.svg"), curve_svg(kind.name(), &report.curve))?;
     }
-    println!("model: {} ({:.0} s)", out.display(), wall.elapsed().as_secs_f64());
+    if let Some(done) = report.stopped_at {
+        bail!(
+            "stopped after RL episode {done} of {}: the state is in {} and the model so far in {}; continue with the \
+             same command and --resume {}",
+            args.rl_episodes,
+            state_path.display(),
+            out.display(),
+            state_path.display()
+        );
+    }
+    if state_path.exists() {
+        std::fs::remove_file(&state_path)
+            .with_context(|| format!("removing the finished run's {}", state_path.display()))?;
+    }
+    println!(
+        "model: {} ({:.0} s in this process, {:.0} s in all)",
+        out.display(),
+        wall.elapsed().as_secs_f64(),
+        report.wall_s
+    );
     print!("{}", evals_csv(&report.evals));
     Ok(())
 }
@@ -753,6 +1004,155 @@ mod tests {
         }
     }
 
+    /// A schedule small enough for a test: a few ORCA episodes, then RL episodes of two
+    /// batches each, the target network refreshed every other episode.
+    fn tiny(policy: &str) -> TrainRlArgs {
+        TrainRlArgs {
+            policy: policy.into(),
+            out: None,
+            init: None,
+            il_episodes: Some(3),
+            il_epochs: 1,
+            il_lr: 0.01,
+            safety_space: 0.15,
+            rl_episodes: 5,
+            rl_lr: 0.001,
+            train_batches: 2,
+            batch: 8,
+            epsilon_start: 0.5,
+            epsilon_end: 0.1,
+            epsilon_decay: 3,
+            target_update: 2,
+            capacity: 150,
+            gamma: 0.9,
+            eval_every: 0,
+            eval_episodes: 1,
+            checkpoint_every: 0,
+            state: None,
+            resume: None,
+            threads: 1,
+            seed: 7,
+            curves: None,
+        }
+    }
+
+    fn flat_params(net: &ValueNet) -> Vec<(String, Vec<f32>)> {
+        let mut t: Vec<(String, Vec<f32>)> = net
+            .tensors()
+            .into_iter()
+            .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+            .collect();
+        t.sort_by(|a, b| a.0.cmp(&b.0));
+        t
+    }
+
+    /// A run stopped after episode 2 and resumed from its state file ends bit for bit where
+    /// the same run without the stop ends: weights, curve and validation. The replay memory
+    /// wraps (capacity 150) and the target network is refreshed across the stop, so every part
+    /// of the state matters.
+    #[test]
+    fn a_stopped_run_resumes_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let state_path = dir.path().join("run.train-state");
+        // CADRL: the state is the same for both networks, and SARL's lookahead is 5x slower in
+        // the test profile.
+        let args = tiny("cadrl");
+        let straight = train(&args, None, None, Control::default(), &mut |_| {}).unwrap();
+        assert!(straight.stopped_at.is_none());
+
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let mut progress = |line: &str| {
+            if line.starts_with("rl: episode 2/") {
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        };
+        let control = Control {
+            state_path: Some(&state_path),
+            stop: Some(&stop),
+        };
+        let first = train(&args, None, None, control, &mut progress).unwrap();
+        assert_eq!(first.stopped_at, Some(2));
+        assert!(state_path.exists());
+
+        let mut lines = Vec::new();
+        let resumed = train(
+            &args,
+            None,
+            Some(state_path.clone()),
+            Control::default(),
+            &mut |l: &str| lines.push(l.to_string()),
+        )
+        .unwrap();
+        assert!(lines[0].contains("at RL episode 2/5"), "{lines:?}");
+        assert!(resumed.stopped_at.is_none());
+        assert_eq!(flat_params(&resumed.net), flat_params(&straight.net));
+        assert_eq!(curve_csv(&resumed.curve), curve_csv(&straight.curve));
+        assert_eq!(resumed.evals, straight.evals);
+        assert_eq!(resumed.net.meta(), straight.net.meta());
+
+        // The weights at the stop are not the final ones: the comparison can tell.
+        assert_ne!(flat_params(&first.net), flat_params(&straight.net));
+    }
+
+    /// A changed schedule, a corrupt file and a file that is not a state are refused with the
+    /// flag or the file named.
+    #[test]
+    fn bad_resumes_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let state_path = dir.path().join("run.train-state");
+        let args = TrainRlArgs {
+            rl_episodes: 3,
+            ..tiny("cadrl")
+        };
+        let stop = std::sync::atomic::AtomicBool::new(true);
+        let control = Control {
+            state_path: Some(&state_path),
+            stop: Some(&stop),
+        };
+        assert_eq!(
+            train(&args, None, None, control, &mut |_| {}).unwrap().stopped_at,
+            Some(1)
+        );
+        let resume = |a: &TrainRlArgs, path: &Path| {
+            train(a, None, Some(path.to_path_buf()), Control::default(), &mut |_| {})
+                .err()
+                .map(|e| format!("{e:#}"))
+                .unwrap_or_default()
+        };
+        let e = resume(
+            &TrainRlArgs {
+                rl_lr: 0.002,
+                ..args.clone()
+            },
+            &state_path,
+        );
+        assert!(e.contains("--rl-lr is 0.002") && e.contains("0.001"), "{e}");
+        let e = resume(
+            &TrainRlArgs {
+                policy: "sarl".into(),
+                ..args.clone()
+            },
+            &state_path,
+        );
+        assert!(e.contains("--policy"), "{e}");
+
+        let mut bytes = std::fs::read(&state_path).unwrap();
+        bytes.truncate(bytes.len() / 2);
+        let cut = dir.path().join("cut.train-state");
+        std::fs::write(&cut, &bytes).unwrap();
+        let e = resume(&args, &cut);
+        assert!(e.contains("cut.train-state"), "{e}");
+
+        let model = dir.path().join("model.safetensors");
+        save_value_model(&ValueNet::init(meta(Kind::Cadrl), 1).unwrap(), &model).unwrap();
+        let e = resume(&args, &model);
+        assert!(
+            e.contains("model.safetensors") && e.contains("not a train-rl state"),
+            "{e}"
+        );
+        assert!(resume(&args, &state_path).is_empty(), "the intact state resumes");
+    }
+
     #[test]
     fn returns_are_discounted_sums() {
         let r = discounted_returns(&[0.0, -0.1, 1.0], 0.5);
@@ -792,6 +1192,9 @@ mod tests {
             eval_every: 0,
             eval_episodes: 1,
             checkpoint_every: 0,
+            state: None,
+            resume: None,
+            threads: 1,
             seed: 1,
             curves: None,
         };
@@ -815,6 +1218,8 @@ mod tests {
                 ..base.clone()
             },
             None,
+            None,
+            Control::default(),
             &mut |_| {},
         )
         .err()
