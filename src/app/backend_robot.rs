@@ -583,14 +583,18 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
         params: RobotBackendParams::default(),
     };
     let summary = drive_headless(drive, camera, clock, cfg, &run, shared)?;
+    use std::fmt::Write as _;
+    let mut out = String::new();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     } else {
-        println!(
+        writeln!(
+            out,
             "robot ({} camera): {:.1} s, {} frames, {} decisions, {:.2} m by odometry",
             summary.camera, summary.wall_s, summary.frames, summary.decisions, summary.distance_m
-        );
-        println!(
+        )?;
+        writeln!(
+            out,
             "camera lost {} times, back {} times{}",
             summary.status.camera_dropouts,
             summary.status.camera_recoveries,
@@ -600,14 +604,15 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
                 .as_deref()
                 .map(|e| format!(" (last: {e})"))
                 .unwrap_or_default()
-        );
+        )?;
         if let Some(v) = summary.battery_v {
-            println!("battery {v:.1} V");
+            writeln!(out, "battery {v:.1} V")?;
         }
         if let Some(why) = &summary.ended_by {
-            println!("ended early: {why}");
+            writeln!(out, "ended early: {why}")?;
         }
     }
+    crate::app::cli::print_summary(&out)?;
     match summary.ended_by {
         Some(why) if why != "shutdown requested" => anyhow::bail!("robot run failed: {why}"),
         _ => Ok(()),

@@ -90,8 +90,37 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Lets a command whose output is piped into `head` (or any reader that stops early) end as
+/// Unix tools do, by SIGPIPE, instead of panicking in `println!` (Rust ignores SIGPIPE, so a
+/// closed pipe is an error at every print). Not for `run`, which may drive a robot: a signal
+/// must not end it before its stop commands are sent; it prints through [`print_summary`].
+fn end_quietly_on_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: restores the default disposition of one signal before any thread is started;
+    // no handler code runs.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+/// Writes a run's closing summary to stdout; a reader that has gone (a closed pipe) is not an
+/// error, since the run itself is over and its robot stopped.
+pub fn print_summary(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    match stdout.write_all(text.as_bytes()).and_then(|()| stdout.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::from(e).context("writing the summary"))
+        }
+        _ => Ok(()),
+    }
+}
+
 fn dispatch(cli: Cli) -> anyhow::Result<()> {
     let cfg = load_config(cli.config.as_ref())?;
+    if !matches!(cli.command, None | Some(Cmd::Run(_))) {
+        end_quietly_on_closed_pipe();
+    }
     let cli_config = cli.config.clone();
     match cli.command.unwrap_or(Cmd::Run(crate::app::run::RunArgs::default())) {
         Cmd::Run(args) => crate::app::run::run(&args, cfg),

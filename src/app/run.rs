@@ -555,32 +555,37 @@ pub fn run(args: &RunArgs, mut cfg: Config) -> anyhow::Result<()> {
         rates_hz: rates,
         recording,
     };
+    use std::fmt::Write as _;
+    let mut out = String::new();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     } else {
-        println!(
+        writeln!(
+            out,
             "world {} seed {}: {:.1} s simulated in {:.2} s ({:.0}x real time)",
             summary.world, summary.seed, summary.sim_s, summary.wall_s, summary.realtime_factor
-        );
-        println!(
+        )?;
+        writeln!(
+            out,
             "distance {:.2} m, outcome {:?}, goal reached: {}",
             summary.distance_m, summary.outcome, summary.goal_reached
-        );
+        )?;
         if let Some(c) = &summary.collision {
-            println!("collision: {c}");
+            writeln!(out, "collision: {c}")?;
         }
         for (k, v) in &summary.rates_hz {
-            println!("  {k:<8} {v:7.1} Hz");
+            writeln!(out, "  {k:<8} {v:7.1} Hz")?;
         }
         if let Some(r) = &summary.recording {
-            println!(
+            writeln!(
+                out,
                 "recorded {} messages to {} ({} dropped{})",
                 r.messages,
                 r.path,
                 r.dropped,
                 r.error.as_deref().map(|e| format!("; failed: {e}")).unwrap_or_default()
-            );
+            )?;
         }
     }
-    Ok(())
+    crate::app::cli::print_summary(&out)
 }

@@ -105,3 +105,42 @@ fn foxglove_stream_binds_reports_and_names_a_taken_address() {
     assert!(!ok);
     assert!(err.contains(&addr), "the error names the address: {err}");
 }
+
+/// Stdout whose reader is already gone (`dpoom ... | head` after head has quit): a pipe
+/// whose read end is closed before the command starts, so every write fails.
+#[cfg(unix)]
+fn closed_pipe() -> std::process::Stdio {
+    use std::os::fd::{FromRawFd, OwnedFd};
+    let mut fds = [0; 2];
+    // SAFETY: pipe() fills two new descriptors, each owned exactly once below.
+    assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
+    let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
+    drop(read);
+    write.into()
+}
+
+/// A command piped into a reader that stops early ends as Unix tools do, by SIGPIPE, not
+/// with a panic; `run` (which may drive a robot, so takes no signal) finishes its run and
+/// drops the summary without an error.
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let out = dpoom()
+        .args(["config", "--print"])
+        .stdout(closed_pipe())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.signal(), Some(libc::SIGPIPE), "{:?}: {err}", out.status);
+
+    let out = dpoom()
+        .args(["run", "--headless", "--duration-s", "1", "--world", "empty", "--json"])
+        .stdout(closed_pipe())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.status.success(), "{:?}: {err}", out.status);
+}
