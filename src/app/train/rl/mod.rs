@@ -105,8 +105,10 @@ pub struct TrainRlArgs {
     /// schedule flags as the original command (a changed one is refused, named).
     #[arg(long)]
     pub resume: Option<PathBuf>,
-    /// Threads for candle's matrix products. One is fastest for these small networks (and
-    /// leaves the other core free): two took 62 s where one took 48 s on a 2-core machine.
+    /// Training threads: each batch is split into this many shards trained in parallel and
+    /// their gradients summed (data parallelism). candle's own threads inside a matrix product
+    /// stay at one: on these small matrices two of those took 62 s where one took 48 s. Part
+    /// of the schedule (the sums' rounding depends on the split).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     #[arg(long, default_value_t = 42)]
@@ -187,6 +189,9 @@ pub struct MomentumSgd {
     velocity: Vec<Option<Tensor>>,
     pub lr: f64,
     momentum: f64,
+    /// Each batch is split into this many shards whose gradients are computed on their own
+    /// threads and summed (1: the whole batch on this thread).
+    shards: usize,
 }
 
 impl MomentumSgd {
@@ -197,7 +202,17 @@ impl MomentumSgd {
             velocity: vec![None; n],
             lr,
             momentum,
+            shards: 1,
         }
+    }
+
+    /// Splits every batch into `shards` parts trained on as many threads (data parallelism:
+    /// the gradient of the batch's mean squared error is the size-weighted sum of the parts').
+    /// The sums are taken in a fixed order, so a run is reproducible for a given count; it
+    /// differs from another count's in the last bits.
+    pub fn with_shards(mut self, shards: usize) -> Self {
+        self.shards = shards.max(1);
+        self
     }
 
     /// The momentum buffers, one per parameter (`None` before its first step).
@@ -225,12 +240,76 @@ impl MomentumSgd {
         Ok(())
     }
 
+    /// The MSE of `net` over `(x, y)` and its gradient per parameter (`None`: no gradient
+    /// reaches it), over `shards` parts of the batch on their own threads.
+    fn loss_and_gradients(
+        &self,
+        net: &ValueNet,
+        x: &Tensor,
+        y: &Tensor,
+    ) -> candle_core::Result<(Tensor, Vec<Option<Tensor>>)> {
+        let n = x.dim(0)?;
+        let shards = self.shards.min(n).max(1);
+        if shards == 1 {
+            let loss = (net.forward(x)? - y)?.sqr()?.mean_all()?;
+            let grads = loss.backward()?;
+            let g = self.vars.iter().map(|v| grads.get(v.as_tensor()).cloned()).collect();
+            return Ok((loss, g));
+        }
+        // Shard k holds rows [k n / shards, (k + 1) n / shards); each returns its sum of
+        // squared errors and that sum's gradients, all divided by n at the end.
+        let parts: Vec<candle_core::Result<(Tensor, Vec<Option<Tensor>>)>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..shards)
+                .map(|k| {
+                    let (lo, hi) = (k * n / shards, (k + 1) * n / shards);
+                    scope.spawn(move || -> candle_core::Result<(Tensor, Vec<Option<Tensor>>)> {
+                        let (xs, ys) = (x.narrow(0, lo, hi - lo)?, y.narrow(0, lo, hi - lo)?);
+                        let sse = (net.forward(&xs)? - ys)?.sqr()?.sum_all()?;
+                        let grads = sse.backward()?;
+                        let g = self.vars.iter().map(|v| grads.get(v.as_tensor()).cloned()).collect();
+                        Ok((sse, g))
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(candle_core::Error::Msg("a training shard's thread panicked".into())))
+                })
+                .collect()
+        });
+        let scale = 1.0 / n as f64;
+        let mut loss: Option<Tensor> = None;
+        let mut grads: Vec<Option<Tensor>> = vec![None; self.vars.len()];
+        for part in parts {
+            let (sse, g) = part?;
+            loss = Some(match loss {
+                Some(l) => (l + sse)?,
+                None => sse,
+            });
+            for (acc, gk) in grads.iter_mut().zip(g) {
+                if let Some(gk) = gk {
+                    *acc = Some(match acc.take() {
+                        Some(a) => (a + gk)?,
+                        None => gk,
+                    });
+                }
+            }
+        }
+        let loss = loss.ok_or_else(|| candle_core::Error::Msg("no training shard".into()))?;
+        let grads = grads
+            .into_iter()
+            .map(|g| g.map(|g| g * scale).transpose())
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(((loss * scale)?, grads))
+    }
+
     /// One step on the MSE of `net` over `(x, y)`; returns the loss.
     pub fn step(&mut self, net: &ValueNet, x: &Tensor, y: &Tensor) -> candle_core::Result<f32> {
-        let loss = (net.forward(x)? - y)?.sqr()?.mean_all()?;
-        let grads = loss.backward()?;
-        for (var, vel) in self.vars.iter().zip(self.velocity.iter_mut()) {
-            let Some(g) = grads.get(var.as_tensor()) else {
+        let (loss, grads) = self.loss_and_gradients(net, x, y)?;
+        for ((var, vel), g) in self.vars.iter().zip(self.velocity.iter_mut()).zip(&grads) {
+            let Some(g) = g else {
                 continue;
             };
             let v = match vel.take() {
@@ -684,7 +763,7 @@ fn imitation(
         if memory.is_empty() {
             bail!("the ORCA demonstrator produced no usable episode");
         }
-        let mut opt = MomentumSgd::new(net.vars(), schedule.il_lr, 0.9);
+        let mut opt = MomentumSgd::new(net.vars(), schedule.il_lr, 0.9).with_shards(schedule.threads);
         for epoch in 1..=schedule.il_epochs {
             let mut sum = 0.0;
             let batches = epoch_batches(memory.len(), schedule.batch, &mut rng);
@@ -716,7 +795,7 @@ fn imitation(
     }
     Ok(RlRun {
         target: net.deep_copy()?,
-        opt: MomentumSgd::new(net.vars(), schedule.rl_lr, 0.9),
+        opt: MomentumSgd::new(net.vars(), schedule.rl_lr, 0.9).with_shards(schedule.threads),
         net,
         memory,
         rng,
@@ -868,7 +947,7 @@ pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
     check_args(args)?;
     // candle reads RAYON_NUM_THREADS at every matrix product; set it before any thread starts.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
+        std::env::set_var("RAYON_NUM_THREADS", "1");
     }
     keep_large_allocations();
     let out = args
@@ -1055,8 +1134,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let state_path = dir.path().join("run.train-state");
         // CADRL: the state is the same for both networks, and SARL's lookahead is 5x slower in
-        // the test profile.
-        let args = tiny("cadrl");
+        // the test profile. Two threads: the shards' sums are restored like the rest.
+        let args = TrainRlArgs {
+            threads: 2,
+            ..tiny("cadrl")
+        };
         let straight = train(&args, None, None, Control::default(), &mut |_| {}).unwrap();
         assert!(straight.stopped_at.is_none());
 
@@ -1151,6 +1233,37 @@ mod tests {
             "{e}"
         );
         assert!(resume(&args, &state_path).is_empty(), "the intact state resumes");
+    }
+
+    /// The gradient over shards (unequal ones: 100 rows in 3) is the whole batch's, for both
+    /// networks; a broken weighting or a lost shard would be off by a third or more.
+    #[test]
+    fn sharded_gradients_are_the_whole_batchs() {
+        for kind in [Kind::Cadrl, Kind::Sarl] {
+            let net = ValueNet::init(meta(kind), 5).unwrap();
+            let m = synthetic(100, 3);
+            let idx: Vec<usize> = (0..100).collect();
+            let (x, y) = m.batch(&idx).unwrap();
+            let whole = MomentumSgd::new(net.vars(), 0.01, 0.9);
+            let split = MomentumSgd::new(net.vars(), 0.01, 0.9).with_shards(3);
+            let (l1, g1) = whole.loss_and_gradients(&net, &x, &y).unwrap();
+            let (l3, g3) = split.loss_and_gradients(&net, &x, &y).unwrap();
+            let (l1, l3) = (l1.to_scalar::<f32>().unwrap(), l3.to_scalar::<f32>().unwrap());
+            assert!((l1 - l3).abs() <= 1e-5 * l1.abs(), "{kind:?}: loss {l1} vs {l3}");
+            assert_eq!(g1.len(), g3.len());
+            for (k, (a, b)) in g1.iter().zip(&g3).enumerate() {
+                let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+                let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                // (The attention's last bias gets no gradient: a softmax ignores a common shift.)
+                let scale = a.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+                let worst = a.iter().zip(&b).fold(0f32, |m, (p, q)| m.max((p - q).abs()));
+                assert!(
+                    worst <= 1e-4 * scale,
+                    "{kind:?} parameter {k}: off by {worst} of {scale}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -49,6 +49,13 @@ pub struct Schedule {
     pub capacity: usize,
     pub gamma: f64,
     pub seed: u64,
+    /// Training threads (batch shards); states written before it existed ran on one.
+    #[serde(default = "one")]
+    pub threads: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Schedule {
@@ -72,6 +79,7 @@ impl Schedule {
             capacity: args.capacity,
             gamma: args.gamma,
             seed: args.seed,
+            threads: args.threads,
         })
     }
 
@@ -249,7 +257,7 @@ pub(crate) fn load(path: &Path, schedule: &Schedule) -> anyhow::Result<RlRun> {
         ValueNet::from_tensors(meta.net.clone(), &part("net.")).with_context(|| format!("{origin}: the network"))?;
     let target = ValueNet::from_tensors(meta.net.clone(), &part("target."))
         .with_context(|| format!("{origin}: the target network"))?;
-    let mut opt = MomentumSgd::new(net.vars(), meta.schedule.rl_lr, 0.9);
+    let mut opt = MomentumSgd::new(net.vars(), meta.schedule.rl_lr, 0.9).with_shards(meta.schedule.threads);
     let velocity: Vec<Option<Tensor>> = (0..meta.velocities)
         .map(|k| tensors.get(&format!("velocity.{k}")).cloned())
         .collect();
