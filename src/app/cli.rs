@@ -79,7 +79,20 @@ pub fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
     }
 }
 
+/// candle (MORP-IL's training, CADRL and SARL) reads RAYON_NUM_THREADS at every matrix product
+/// and otherwise spreads each product over every core. These networks' products are small, so
+/// the extra threads mostly wait for a core the rest of the stack is using: `bench runtime` at
+/// load 4-5 measured a CADRL decision at 2.3-2.7 ms with two threads and 0.18-0.22 ms with one
+/// (SARL 2.9-3.7 against 0.60-0.72 ms), and a short SARL training run 62 s against 48 s on an
+/// idle 2-core machine. One thread unless the user says otherwise; set before any thread starts.
+fn one_candle_thread() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
 pub fn main() -> ExitCode {
+    one_candle_thread();
     let cli = Cli::parse();
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -945,10 +945,7 @@ fn stop_on_signal(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow
 pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
     let kind = Kind::parse(&args.policy)?;
     check_args(args)?;
-    // candle reads RAYON_NUM_THREADS at every matrix product; set it before any thread starts.
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
-    }
+    // candle's own threads are at one (`cli::main`); the parallelism is the shards'.
     keep_large_allocations();
     let out = args
         .out
