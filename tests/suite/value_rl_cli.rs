@@ -54,6 +54,7 @@ fn bench_args(policy: &str, model: &Path, suite: &str, episodes: usize) -> NavBe
         holonomic: true,
         perception: "perfect".into(),
         all: false,
+        expert_view: "truth".into(),
     }
 }
 

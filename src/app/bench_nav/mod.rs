@@ -26,6 +26,7 @@ use crate::app::autonomy::Autonomy;
 use crate::app::baselines::DetectionRobot;
 use crate::app::episode::{run_episode, EpisodeParams, EpisodeResult, Outcome};
 use crate::app::telemetry::{Command, LocalPolicyKind};
+use crate::app::train::expert::ExpertView;
 use crate::config::Config;
 use crate::hw::sim::simulator::Simulator;
 use crate::nav::policy::il::{IlNet, MorpIl};
@@ -83,6 +84,11 @@ pub struct NavBenchArgs {
     /// markdown table or a JSON array; `--out` gets each run's files in `POLICY-SUITE/`.
     #[arg(long)]
     pub all: bool,
+    /// With `--policy expert`: what the expert plans on, `truth` or `observed` (only the
+    /// obstacles and people its camera has had in view in the last 5 s; `dpoom train
+    /// --expert-view`).
+    #[arg(long, default_value = "truth")]
+    pub expert_view: String,
 }
 
 /// The policies of Table III, in table order.
@@ -263,13 +269,25 @@ pub fn load_policy_model(cfg: &Config, policy: &str, model: Option<&Path>) -> an
 /// The policies `--policy` knows.
 pub const POLICIES: [&str; 7] = ["rb", "il", "il-original", "orca", "cadrl", "sarl", "expert"];
 
-/// Runs one episode with the named policy.
+/// Runs one episode with the named policy (the expert on the truth).
 pub fn run_one(
     cfg: &Config,
     policy: &str,
     model: &PolicyModel,
     ep: &Episode,
     params: &EpisodeParams,
+) -> anyhow::Result<EpisodeResult> {
+    run_one_with_view(cfg, policy, model, ep, params, ExpertView::Truth)
+}
+
+/// Runs one episode with the named policy; `view` is what `expert` plans on.
+pub fn run_one_with_view(
+    cfg: &Config,
+    policy: &str,
+    model: &PolicyModel,
+    ep: &Episode,
+    params: &EpisodeParams,
+    view: ExpertView,
 ) -> anyhow::Result<EpisodeResult> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
@@ -294,7 +312,8 @@ pub fn run_one(
         }
         ("expert", _) => {
             let record = crate::nav::policy::il::LayoutSpec::native(1, cfg.morp.lanes);
-            Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params, &record)?.result)
+            let labels = crate::app::train::dagger::Labels { view, rb_near_m: 0.0 };
+            Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params, &record, &labels)?.result)
         }
         ("il-original", PolicyModel::Il(net)) => {
             let cfg = crate::app::il_original::with_gazebo_camera(&cfg);
@@ -364,9 +383,11 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         ..EpisodeParams::default()
     };
     let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
+    let view = ExpertView::parse(&args.expert_view).context("--expert-view")?;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
-        let r = run_one(cfg, &args.policy, &model, &ep, &params).with_context(|| format!("episode {}", ep.name))?;
+        let r = run_one_with_view(cfg, &args.policy, &model, &ep, &params, view)
+            .with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
     Ok((aggregate(args, &results), results))
@@ -604,4 +625,25 @@ pub fn trajectories_svg(report: &NavBenchReport, results: &[(Episode, EpisodeRes
     }
     s.push_str("</svg>\n");
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        bench: NavBenchArgs,
+    }
+
+    #[test]
+    fn the_expert_view_flag_parses_and_a_bad_one_is_refused() {
+        use clap::Parser;
+        let a = Cli::try_parse_from(["b", "--policy", "expert"]).unwrap();
+        assert_eq!(a.bench.expert_view, "truth");
+        let a = Cli::try_parse_from(["b", "--policy", "expert", "--episodes", "1", "--expert-view", "seen"]).unwrap();
+        let e = run_suite(&Config::default(), &a.bench).unwrap_err();
+        assert!(format!("{e:#}").contains("--expert-view"), "{e:#}");
+    }
 }

@@ -22,10 +22,23 @@ use crate::hw::{Clock, DepthFrame, VelocityCommand};
 use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::geom::Pose2;
 use crate::nav::policy::il::{IlNet, LayoutSpec, MemoryInput, MemorySpec, MorpIl};
+use crate::nav::policy::rb::MorpRb;
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
 use super::demos::{NativeDemoWriter, NativeRow};
-use super::expert::{ExpertParams, PrivilegedExpert};
+use super::expert::{ExpertParams, ExpertView, PrivilegedExpert};
+
+/// Who labels the states a rollout visits.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Labels {
+    /// What the privileged expert plans on.
+    pub view: ExpertView,
+    /// States whose nearest lane dead-end or side sector (the obstacle memory's, with a memory
+    /// layout) is nearer than this, meters, are labelled by MORP-RB (the configuration's
+    /// parameters, fed every step) instead of the expert: RB's decisions there are a function of
+    /// what the student sees. 0: never.
+    pub rb_near_m: f64,
+}
 
 #[derive(Debug)]
 struct LabelCell {
@@ -34,6 +47,8 @@ struct LabelCell {
     writer: NativeDemoWriter,
     student_steps: u64,
     expert_steps: u64,
+    /// Rows labelled by MORP-RB.
+    rb_labels: u64,
 }
 
 /// The local policy of a rollout: records (state, expert label), executes expert or student.
@@ -45,6 +60,8 @@ struct LabellingPolicy {
     cell: Arc<Mutex<LabelCell>>,
     /// What a native-memory student sees, recorded whoever drives.
     memory: Option<(MemorySpec, MemoryInput)>,
+    /// MORP-RB labels the states nearer than this to an obstacle (`Labels::rb_near_m`).
+    rb: Option<(MorpRb, f64)>,
 }
 
 impl LocalPolicy for LabellingPolicy {
@@ -56,7 +73,7 @@ impl LocalPolicy for LabellingPolicy {
         let Ok(mut cell) = self.cell.lock() else {
             return VelocityCommand::STOP;
         };
-        let label = cell.label;
+        let mut label = cell.label;
         let ranges: Vec<f64> = input.lanes.iter().map(|l| l.dead_end.range_m).collect();
         let t = cell.t_s;
         let (seen_m, sectors_m): (&[f64], &[f64]) = match &mut self.memory {
@@ -66,6 +83,21 @@ impl LocalPolicy for LabellingPolicy {
             }
             None => (&[], &[]),
         };
+        if let Some((rb, near_m)) = &mut self.rb {
+            // RB decides every step, so its memory and hysteresis follow the whole run.
+            let rb_cmd = rb.decide(input);
+            let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
+            let clearance_m = lanes_m
+                .iter()
+                .chain(sectors_m)
+                .copied()
+                .filter(|d| d.is_finite())
+                .fold(f64::INFINITY, f64::min);
+            if clearance_m < *near_m {
+                label = rb_cmd;
+                cell.rb_labels += 1;
+            }
+        }
         cell.writer.push(&NativeRow {
             t_s: t,
             goal_in_robot: input.goal_in_robot,
@@ -94,6 +126,9 @@ impl LocalPolicy for LabellingPolicy {
         }
         if let Some((_, m)) = &mut self.memory {
             m.clear();
+        }
+        if let Some((rb, _)) = &mut self.rb {
+            rb.reset();
         }
     }
 }
@@ -138,11 +173,13 @@ pub struct Rollout {
     pub demo: NativeDemoWriter,
     pub student_steps: u64,
     pub expert_steps: u64,
+    /// Rows labelled by MORP-RB (`Labels::rb_near_m`).
+    pub rb_labels: u64,
 }
 
 /// Runs one labelled episode. `student` drives with probability `1 - beta` (with no student the
 /// expert always drives). `record` is the layout the demonstration is for: with a memory, the
-/// rows also hold the memory's inputs.
+/// rows also hold the memory's inputs. `labels` says who labels.
 pub fn rollout(
     cfg: &Config,
     ep: &Episode,
@@ -150,6 +187,7 @@ pub fn rollout(
     beta: f64,
     params: &EpisodeParams,
     record: &LayoutSpec,
+    labels: &Labels,
 ) -> anyhow::Result<Rollout> {
     let mut cfg = cfg.clone();
     cfg.sim.seed = ep.seed;
@@ -160,6 +198,7 @@ pub fn rollout(
         writer: NativeDemoWriter::new(cfg.morp.lanes, record.sectors()),
         student_steps: 0,
         expert_steps: 0,
+        rb_labels: 0,
     }));
     let student = student
         .map(|net| MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes))
@@ -175,6 +214,11 @@ pub fn rollout(
             .clone()
             .filter(|_| record.sectors() > 0)
             .map(|m| (m, MemoryInput::default())),
+        rb: if labels.rb_near_m > 0.0 {
+            Some((MorpRb::new(cfg.rb.clone(), cfg.robot.clone())?, labels.rb_near_m))
+        } else {
+            None
+        },
     };
     let mut stack = Autonomy::new(&cfg)?;
     stack.set_il_policy(Box::new(policy));
@@ -186,7 +230,7 @@ pub fn rollout(
         ep.scenario.start,
         ep.goal.position(),
         &cfg.robot,
-        ExpertParams::default(),
+        ExpertParams::with_view(labels.view, &cfg.camera),
     );
     let mut ctl = RolloutController {
         stack,
@@ -204,6 +248,7 @@ pub fn rollout(
         demo: cell.writer,
         student_steps: cell.student_steps,
         expert_steps: cell.expert_steps,
+        rb_labels: cell.rb_labels,
     })
 }
 
@@ -217,6 +262,7 @@ pub fn rollouts(
     params: &EpisodeParams,
     jobs: usize,
     record: &LayoutSpec,
+    labels: &Labels,
     progress: &(dyn Fn(usize, &Rollout) + Sync),
 ) -> anyhow::Result<Vec<Rollout>> {
     let jobs = jobs.clamp(1, 16);
@@ -227,7 +273,7 @@ pub fn rollouts(
             s.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some(ep) = episodes.get(i) else { break };
-                let r = rollout(cfg, ep, student, beta, params, record);
+                let r = rollout(cfg, ep, student, beta, params, record, labels);
                 if let Ok(r) = &r {
                     progress(i, r);
                 }
@@ -268,11 +314,48 @@ mod tests {
             1.0,
             &params,
             &LayoutSpec::native(1, cfg.morp.lanes),
+            &Labels::default(),
         )
         .unwrap();
         assert_eq!(r.result.outcome, Outcome::Success, "{:?}", r.result.contact);
         assert!(r.demo.rows() > 100);
         assert_eq!(r.student_steps, 0);
         assert_eq!(r.expert_steps as usize, r.demo.rows());
+    }
+
+    #[test]
+    fn morp_rb_labels_the_states_near_obstacles_when_asked() {
+        let cfg = Config::default();
+        let mut eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
+        // A 2 m wall 1.1 m ahead of the start, across the route: the robot must turn along it.
+        let start = eps[0].scenario.start;
+        let (s, c) = start.yaw_rad.sin_cos();
+        eps[0].scenario.world.boxes.push(crate::hw::sim::world::BoxObstacle {
+            center_x_m: start.x_m + 1.1 * c,
+            center_y_m: start.y_m + 1.1 * s,
+            yaw_rad: start.yaw_rad,
+            size_x_m: 0.3,
+            size_y_m: 2.0,
+            height_m: 0.8,
+            base_z_m: 0.0,
+        });
+        let params = EpisodeParams {
+            platform_factor: 0.0,
+            ..EpisodeParams::default()
+        };
+        let spec = LayoutSpec::native_memory(1, cfg.morp.lanes, MemorySpec::default());
+        let labels = Labels {
+            view: ExpertView::Observed,
+            rb_near_m: 1.0,
+        };
+        let r = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap();
+        assert!(
+            r.rb_labels > 0 && (r.rb_labels as usize) < r.demo.rows(),
+            "{} of {}",
+            r.rb_labels,
+            r.demo.rows()
+        );
+        let plain = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &Labels::default()).unwrap();
+        assert_eq!(plain.rb_labels, 0);
     }
 }

@@ -13,6 +13,14 @@
 //!
 //! It labels states for behaviour cloning and DAgger ([`super::dagger`]) and drives the
 //! expert demonstrations. It is deterministic: the same truth gives the same label.
+//!
+//! With [`ExpertView::Observed`] it plans only on what the robot has had in view: static
+//! obstacles and people some part of which was inside the camera's horizontal field of view and
+//! range at some time in the last `view_memory_s` (what MORP's lanes and obstacle memory could
+//! hold; occlusion is ignored), still at their true positions and velocities. Its cost-to-go field
+//! is then built over the observed statics only (the paper suites have no map, so the student's
+//! goal input is the goal itself, not a planner's waypoint) and rebuilt when that set grows or
+//! shrinks. Its labels are then (nearly) a function of what the student could know.
 
 use nalgebra::Vector2;
 
@@ -20,13 +28,48 @@ use crate::config::RobotConfig;
 use crate::hw::sim::collide::{clearance_m, clearance_to_people_m, Footprint};
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::sim::world::{Cylinder, World};
-use crate::hw::VelocityCommand;
+use crate::hw::{Clock, VelocityCommand};
 use crate::nav::geom::{wrap_angle, Point2, Pose2};
 use crate::nav::grid::MapLimits;
+
+/// What the expert plans on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExpertView {
+    /// Every obstacle and person of the simulator.
+    #[default]
+    Truth,
+    /// Only those the robot's camera has had in view recently (see the module docs).
+    Observed,
+}
+
+impl ExpertView {
+    pub const NAMES: [&'static str; 2] = ["truth", "observed"];
+
+    pub fn parse(s: &str) -> anyhow::Result<Self> {
+        match s {
+            "truth" => Ok(Self::Truth),
+            "observed" => Ok(Self::Observed),
+            other => anyhow::bail!("expert view `{other}` (known: {})", Self::NAMES.join(", ")),
+        }
+    }
+}
 
 /// Tuning of the expert.
 #[derive(Debug, Clone)]
 pub struct ExpertParams {
+    pub view: ExpertView,
+    /// Observed view: the camera's horizontal field of view, radians.
+    pub view_hfov_rad: f64,
+    /// Observed view: how far the camera counts as seeing, meters (the lanes' clip range).
+    pub view_range_m: f64,
+    /// Observed view: the camera's optical centre ahead of the base origin, meters.
+    pub view_forward_m: f64,
+    /// Observed view: how long a person out of view is still known, seconds (MORP's memory).
+    pub view_memory_s: f64,
+    /// Observed view: how long a static obstacle out of view is still known, seconds (MORP's
+    /// memory). 120 s (a map of everything seen) did worse, not better: 0.70 on paper-static
+    /// seed 2 against 0.87 (timeouts in worlds 1 and 4, people in 5).
+    pub static_memory_s: f64,
     pub horizon_s: f64,
     pub step_s: f64,
     /// A candidate touching anything before this time is refused, seconds.
@@ -35,6 +78,8 @@ pub struct ExpertParams {
     pub people_margin_m: f64,
     pub static_margin_m: f64,
     pub grid_resolution_m: f64,
+    /// The cost field blocks cells nearer than the robot's half-diagonal plus this, meters.
+    pub field_inflation_extra_m: f64,
     pub linear_steps: usize,
     pub angular_steps: usize,
     /// The expert's top turn rate (below the robot's, for smooth labels), rad/s.
@@ -44,6 +89,12 @@ pub struct ExpertParams {
 impl Default for ExpertParams {
     fn default() -> Self {
         Self {
+            view: ExpertView::Truth,
+            view_hfov_rad: 85.2f64.to_radians(),
+            view_range_m: 4.0,
+            view_forward_m: 0.0,
+            view_memory_s: 5.0,
+            static_memory_s: 5.0,
             horizon_s: 2.4,
             step_s: 0.2,
             hard_horizon_s: 1.6,
@@ -52,9 +103,31 @@ impl Default for ExpertParams {
             // beside it, so a teacher that shaves corners teaches it to clip them.
             static_margin_m: 0.35,
             grid_resolution_m: 0.1,
+            field_inflation_extra_m: 0.08,
             linear_steps: 6,
             angular_steps: 15,
             max_angular_radps: 1.2,
+        }
+    }
+}
+
+impl ExpertParams {
+    /// The defaults with the given view and the camera of `cfg` (field of view, mount).
+    /// The observed view also keeps the cost field out of gaps narrower than about 0.9 m: its
+    /// field changes as obstacles come into view and are forgotten, and with the truth's
+    /// inflation it led the expert into gaps its clearance margin then made it stop in front of
+    /// (paper-static seed 2, worlds 4, 5, 7, 8: timeouts, 0.60 success).
+    pub fn with_view(view: ExpertView, camera: &crate::config::CameraConfig) -> Self {
+        let d = Self::default();
+        Self {
+            view,
+            view_hfov_rad: camera.hfov_deg.to_radians(),
+            view_forward_m: camera.mount_forward_m,
+            field_inflation_extra_m: match view {
+                ExpertView::Truth => d.field_inflation_extra_m,
+                ExpertView::Observed => 0.25,
+            },
+            ..d
         }
     }
 }
@@ -67,7 +140,14 @@ struct CostField {
 }
 
 impl CostField {
-    fn build(world: &World, start: Point2<f64>, goal: Point2<f64>, robot: &RobotConfig, res: f64) -> Self {
+    fn build(
+        world: &World,
+        start: Point2<f64>,
+        goal: Point2<f64>,
+        robot: &RobotConfig,
+        res: f64,
+        extra_m: f64,
+    ) -> Self {
         let (mut x0, mut y0, mut x1, mut y1) = (
             start.x.min(goal.x),
             start.y.min(goal.y),
@@ -90,8 +170,9 @@ impl CostField {
             width_m: 0.0,
             offset_x_m: 0.0,
         };
-        // The half-diagonal: the field only routes through gaps the robot can also turn in.
-        let inflate = robot.footprint_width_m.hypot(robot.footprint_length_m) / 2.0 + 0.08;
+        // The half-diagonal (plus `extra_m`): the field only routes through gaps the robot can
+        // also turn in.
+        let inflate = robot.footprint_width_m.hypot(robot.footprint_length_m) / 2.0 + extra_m;
         let blocked: Vec<bool> = (0..w * h)
             .map(|i| {
                 let c = limits.center_of(limits.cell_at_index(i));
@@ -169,44 +250,189 @@ pub struct PrivilegedExpert {
     params: ExpertParams,
     robot: RobotConfig,
     footprint: Footprint,
+    /// The truth.
+    full_world: World,
+    /// What it plans on: the truth, or (observed view) only the statics seen recently.
     world: World,
+    start: Point2<f64>,
     goal: Point2<f64>,
     field: CostField,
     pose: Pose2,
     people: Vec<Cylinder>,
     people_velocity: Vec<Vector2<f64>>,
+    /// Observed view: when each box, then each cylinder, of the truth was last in view, seconds.
+    static_seen_s: Vec<Option<f64>>,
+    /// Observed view: when each person was last in view, seconds.
+    people_seen_s: Vec<Option<f64>>,
+    /// Observed view: which statics `world` and `field` hold now.
+    known_statics: Vec<bool>,
 }
 
 impl PrivilegedExpert {
     pub fn new(world: &World, start: Pose2, goal: Point2<f64>, robot: &RobotConfig, params: ExpertParams) -> Self {
-        // Only static geometry matters to the cost field; people are handled by the rollouts.
-        let field = CostField::build(world, start.position(), goal, robot, params.grid_resolution_m);
-        Self {
+        let n_statics = world.boxes.len() + world.cylinders.len();
+        let mut e = Self {
             footprint: Footprint::from_config(robot),
             robot: robot.clone(),
+            full_world: world.clone(),
             world: world.clone(),
+            start: start.position(),
             goal,
-            field,
+            // Replaced below: only static geometry matters to the cost field; people are
+            // handled by the rollouts.
+            field: CostField {
+                limits: MapLimits::new(1, 1, 1.0, 0.0, 0.0),
+                cost: vec![0.0],
+            },
             pose: start,
             people: Vec::new(),
             people_velocity: Vec::new(),
+            static_seen_s: vec![None; n_statics],
+            people_seen_s: Vec::new(),
+            known_statics: vec![true; n_statics],
             params,
+        };
+        if e.params.view == ExpertView::Observed {
+            // Nothing seen yet; `observe_parts_at` looks from the start pose.
+            e.known_statics.fill(false);
+            e.world.boxes.clear();
+            e.world.cylinders.clear();
         }
+        e.field = CostField::build(
+            &e.world,
+            start.position(),
+            goal,
+            robot,
+            e.params.grid_resolution_m,
+            e.params.field_inflation_extra_m,
+        );
+        e
     }
 
     /// Reads the truth it plans on.
     pub fn observe(&mut self, sim: &Simulator) {
-        self.pose = sim.true_pose();
-        self.people.clear();
-        self.people.extend_from_slice(sim.people());
-        self.people_velocity = sim.people_velocities();
+        let people = sim.people().to_vec();
+        let velocities = sim.people_velocities();
+        self.observe_parts_at(sim.now_s(), sim.true_pose(), &people, &velocities);
     }
 
-    /// Sets the truth directly (tests).
+    /// Sets the truth directly (tests), at time 0.
     pub fn observe_parts(&mut self, pose: Pose2, people: &[Cylinder], velocities: &[Vector2<f64>]) {
+        self.observe_parts_at(0.0, pose, people, velocities);
+    }
+
+    /// Sets the truth at time `now_s`; the observed view keeps what has been in view since
+    /// `now_s - view_memory_s`.
+    pub fn observe_parts_at(&mut self, now_s: f64, pose: Pose2, people: &[Cylinder], velocities: &[Vector2<f64>]) {
         self.pose = pose;
-        self.people = people.to_vec();
-        self.people_velocity = velocities.to_vec();
+        self.people.clear();
+        self.people_velocity.clear();
+        if self.params.view == ExpertView::Truth {
+            self.people.extend_from_slice(people);
+            self.people_velocity.extend_from_slice(velocities);
+            return;
+        }
+        let recent = |seen: Option<f64>, memory_s: f64| seen.is_some_and(|t| now_s - t <= memory_s + 1e-9);
+        // Statics.
+        let n_boxes = self.full_world.boxes.len();
+        for i in 0..self.static_seen_s.len() {
+            let visible = if i < n_boxes {
+                self.box_in_view(&self.full_world.boxes[i])
+            } else {
+                self.cylinder_in_view(&self.full_world.cylinders[i - n_boxes])
+            };
+            if visible {
+                self.static_seen_s[i] = Some(now_s);
+            }
+        }
+        let known: Vec<bool> = self
+            .static_seen_s
+            .iter()
+            .map(|&s| recent(s, self.params.static_memory_s))
+            .collect();
+        if known != self.known_statics {
+            self.world.boxes = (0..n_boxes)
+                .filter(|&i| known[i])
+                .map(|i| self.full_world.boxes[i])
+                .collect();
+            self.world.cylinders = (0..self.full_world.cylinders.len())
+                .filter(|&i| known[n_boxes + i])
+                .map(|i| self.full_world.cylinders[i])
+                .collect();
+            self.field = CostField::build(
+                &self.world,
+                self.start,
+                self.goal,
+                &self.robot,
+                self.params.grid_resolution_m,
+                self.params.field_inflation_extra_m,
+            );
+            self.known_statics = known;
+        }
+        // People (the list is the simulator's, in a fixed order).
+        self.people_seen_s.resize(people.len(), None);
+        for (i, p) in people.iter().enumerate() {
+            if self.cylinder_in_view(p) {
+                self.people_seen_s[i] = Some(now_s);
+            }
+            if recent(self.people_seen_s[i], self.params.view_memory_s) {
+                self.people.push(*p);
+                self.people_velocity
+                    .push(velocities.get(i).copied().unwrap_or_else(Vector2::zeros));
+            }
+        }
+    }
+
+    /// Whether a world point is inside the camera's horizontal field of view and range.
+    fn point_in_view(&self, p: Point2<f64>) -> bool {
+        let q = self.pose.inverse().transform_point(p);
+        let (x, y) = (q.x - self.params.view_forward_m, q.y);
+        x > 0.0 && x.hypot(y) <= self.params.view_range_m && y.atan2(x).abs() <= self.params.view_hfov_rad / 2.0
+    }
+
+    /// Some of the box's outline (corners, edge midpoints) is in view.
+    fn box_in_view(&self, b: &crate::hw::sim::world::BoxObstacle) -> bool {
+        let (s, c) = b.yaw_rad.sin_cos();
+        let (hx, hy) = (b.size_x_m / 2.0, b.size_y_m / 2.0);
+        [
+            (-1.0, -1.0),
+            (-1.0, 0.0),
+            (-1.0, 1.0),
+            (0.0, -1.0),
+            (0.0, 1.0),
+            (1.0, -1.0),
+            (1.0, 0.0),
+            (1.0, 1.0),
+        ]
+        .iter()
+        .any(|&(a, b2)| {
+            let (lx, ly) = (a * hx, b2 * hy);
+            self.point_in_view(Point2::new(
+                b.center_x_m + c * lx - s * ly,
+                b.center_y_m + s * lx + c * ly,
+            ))
+        })
+    }
+
+    /// Some of the cylinder's outline (eight points) is in view.
+    fn cylinder_in_view(&self, cy: &Cylinder) -> bool {
+        (0..8).any(|k| {
+            let a = k as f64 * std::f64::consts::FRAC_PI_4;
+            self.point_in_view(Point2::new(
+                cy.x_m + cy.radius_m * a.cos(),
+                cy.y_m + cy.radius_m * a.sin(),
+            ))
+        })
+    }
+
+    /// How many statics it plans on (diagnostics, tests).
+    pub fn known_statics(&self) -> usize {
+        self.world.boxes.len() + self.world.cylinders.len()
+    }
+
+    /// How many people it plans on (diagnostics, tests).
+    pub fn known_people(&self) -> usize {
+        self.people.len()
     }
 
     /// The expert's command for the observed state.
@@ -370,6 +596,114 @@ mod tests {
         let c = e.label();
         // Straight ahead at full speed would meet the person within a second.
         assert!(!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.1), "{c:?}");
+    }
+
+    fn observed() -> ExpertParams {
+        ExpertParams::with_view(ExpertView::Observed, &crate::config::CameraConfig::default())
+    }
+
+    #[test]
+    fn expert_views_parse_by_name() {
+        assert_eq!(ExpertView::parse("truth").unwrap(), ExpertView::Truth);
+        assert_eq!(ExpertView::parse("observed").unwrap(), ExpertView::Observed);
+        assert!(ExpertView::parse("seen").is_err());
+        assert_eq!(ExpertParams::default().view, ExpertView::Truth);
+    }
+
+    #[test]
+    fn the_observed_expert_knows_only_what_was_in_view_recently() {
+        let robot = RobotConfig::default();
+        // The box 2 m ahead (x = 2), the robot facing away from it.
+        let mut e = PrivilegedExpert::new(
+            &world_with_box(),
+            Pose2::new(0.0, 0.0, std::f64::consts::PI),
+            Point2::new(-5.0, 0.0),
+            &robot,
+            observed(),
+        );
+        e.observe_parts_at(0.0, Pose2::new(0.0, 0.0, std::f64::consts::PI), &[], &[]);
+        assert_eq!(e.known_statics(), 0);
+        // Facing it: known, and still known 4 s after turning away, forgotten after 6 s.
+        e.observe_parts_at(1.0, Pose2::IDENTITY, &[], &[]);
+        assert_eq!(e.known_statics(), 1);
+        e.observe_parts_at(5.0, Pose2::new(0.0, 0.0, std::f64::consts::PI), &[], &[]);
+        assert_eq!(e.known_statics(), 1);
+        e.observe_parts_at(7.0, Pose2::new(0.0, 0.0, std::f64::consts::PI), &[], &[]);
+        assert_eq!(e.known_statics(), 0);
+        // Beyond the range (4 m), or beside the field of view: not seen.
+        e.observe_parts_at(8.0, Pose2::new(-2.5, 0.0, 0.0), &[], &[]);
+        assert_eq!(e.known_statics(), 0);
+        e.observe_parts_at(9.0, Pose2::new(2.0, -2.0, 0.0), &[], &[]);
+        assert_eq!(e.known_statics(), 0);
+        // The truth view knows it from the start.
+        let t = PrivilegedExpert::new(
+            &world_with_box(),
+            Pose2::IDENTITY,
+            Point2::new(5.0, 0.0),
+            &robot,
+            ExpertParams::default(),
+        );
+        assert_eq!(t.known_statics(), 1);
+    }
+
+    #[test]
+    fn the_observed_expert_ignores_a_person_it_never_saw() {
+        let robot = RobotConfig::default();
+        // A person 0.9 m straight ahead, walking at the robot: seen, it changes the label.
+        let ahead = Cylinder {
+            x_m: 0.9,
+            y_m: 0.0,
+            radius_m: 0.2,
+            height_m: 1.7,
+        };
+        let v = [Vector2::new(-0.5, 0.0)];
+        let mut e = PrivilegedExpert::new(
+            &World::empty("o"),
+            Pose2::IDENTITY,
+            Point2::new(5.0, 0.0),
+            &robot,
+            observed(),
+        );
+        e.observe_parts_at(0.0, Pose2::IDENTITY, &[ahead], &v);
+        assert_eq!(e.known_people(), 1);
+        let c = e.label();
+        assert!(!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.1), "{c:?}");
+        // The same person 1 m behind, never in view: the label is the open-floor one.
+        let behind = Cylinder { x_m: -1.0, ..ahead };
+        let mut e = PrivilegedExpert::new(
+            &World::empty("o"),
+            Pose2::IDENTITY,
+            Point2::new(5.0, 0.0),
+            &robot,
+            observed(),
+        );
+        e.observe_parts_at(0.0, Pose2::IDENTITY, &[behind], &[Vector2::new(0.5, 0.0)]);
+        assert_eq!(e.known_people(), 0);
+        let c = e.label();
+        assert!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.2, "{c:?}");
+    }
+
+    #[test]
+    fn the_observed_expert_gets_around_a_box_it_discovers() {
+        let robot = RobotConfig::default();
+        let mut e = PrivilegedExpert::new(
+            &world_with_box(),
+            Pose2::new(0.3, 0.0, 0.0),
+            Point2::new(5.0, 0.0),
+            &robot,
+            observed(),
+        );
+        let mut pose = Pose2::new(0.3, 0.0, 0.0);
+        for k in 0..200 {
+            e.observe_parts_at(k as f64 * 0.1, pose, &[], &[]);
+            let c = e.label();
+            pose = integrate(pose, c.linear_mps, c.angular_radps, 0.1);
+            assert!(
+                clearance_m(&world_with_box(), &[], pose, &Footprint::from_config(&robot)) > 0.0,
+                "hit the box at {pose:?}"
+            );
+        }
+        assert!(pose.x_m > 3.0, "did not get past the box: {pose:?}");
     }
 
     #[test]

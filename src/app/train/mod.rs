@@ -32,6 +32,7 @@ use crate::config::Config;
 use crate::nav::policy::il::{IlNet, InputLayout, LayoutSpec, MemorySpec, ModelMeta};
 
 use demos::{load_demos, parse_demo, Demo, Sample};
+use expert::ExpertView;
 use fit::{fit, EpochRow, FitParams, FitReport};
 
 #[derive(Debug, Clone, Args)]
@@ -112,6 +113,17 @@ pub struct TrainArgs {
     /// Rollout threads.
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
+    /// What the expert plans on when it labels and drives: `truth` (every obstacle and person)
+    /// or `observed` (only those the camera has had in view in the last 5 s, so its labels
+    /// depend on what the student can know).
+    #[arg(long, default_value = "truth")]
+    pub expert_view: String,
+    /// Label the expert and DAgger states nearer than this to an obstacle (meters, the nearest
+    /// lane dead-end or side sector of the memory; 0 = off) by MORP-RB instead of the expert:
+    /// RB's decisions there are a function of what the student sees. In the expert stage RB's
+    /// command is then also the one executed there.
+    #[arg(long, default_value_t = 0.0)]
+    pub rb_labels_near_m: f64,
 }
 
 /// Episodes for training: the named suites on seeds far from the benchmark's (1), so the
@@ -330,17 +342,19 @@ fn rollouts_as_demos(
     tag: &str,
     save: Option<&Path>,
     spec: &LayoutSpec,
+    labels: &dagger::Labels,
 ) -> anyhow::Result<(Vec<Demo>, f64)> {
     let params = EpisodeParams::default();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let total = episodes.len();
-    let rs = dagger::rollouts(cfg, episodes, student, beta, &params, jobs, spec, &|_, r| {
+    let rs = dagger::rollouts(cfg, episodes, student, beta, &params, jobs, spec, labels, &|_, r| {
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         eprintln!(
-            "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states",
+            "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states ({} by MORP-RB)",
             r.result.outcome,
             r.result.sim_s,
-            r.demo.rows()
+            r.demo.rows(),
+            r.rb_labels
         );
     })?;
     let successes = rs.iter().filter(|r| r.result.outcome == Outcome::Success).count();
@@ -389,6 +403,13 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
     if args.epochs == 0 && args.init.is_none() {
         bail!("--epochs 0 skips behaviour cloning, which needs a model to start from (--init)");
     }
+    let labels = dagger::Labels {
+        view: ExpertView::parse(&args.expert_view).context("--expert-view")?,
+        rb_near_m: args.rb_labels_near_m,
+    };
+    if !(labels.rb_near_m.is_finite() && labels.rb_near_m >= 0.0) {
+        bail!("--rb-labels-near-m {} must be a distance >= 0", labels.rb_near_m);
+    }
     let near = NearOversample {
         near_m: args.near_m as f32,
         repeat: args.near_repeat,
@@ -413,6 +434,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             "expert",
             args.save_demos.as_deref(),
             &native_spec,
+            &labels,
         )?;
         eprintln!("expert: success rate {rate:.2} over {} episodes", eps.len());
         demos.extend(d);
@@ -508,6 +530,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
                 &tag,
                 args.save_demos.as_deref(),
                 &native_spec,
+                &labels,
             )?;
             eprintln!("{tag}: success rate of the mixed policy {rate:.2}");
             demos.extend(d);
@@ -579,6 +602,31 @@ mod tests {
             y: [0.0, 0.0],
             clearance_m,
         }
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    #[test]
+    fn expert_view_is_truth_by_default_and_a_bad_one_is_refused_before_any_work() {
+        use clap::Parser;
+        let a = Cli::try_parse_from(["t", "--out", "/nonexistent/m.safetensors"]).unwrap();
+        assert_eq!(a.train.expert_view, "truth");
+        let a = Cli::try_parse_from([
+            "t",
+            "--out",
+            "/nonexistent/m.safetensors",
+            "--expert-episodes",
+            "1",
+            "--expert-view",
+            "seen",
+        ])
+        .unwrap();
+        let e = run(&a.train, &Config::default()).unwrap_err();
+        assert!(format!("{e:#}").contains("--expert-view"), "{e:#}");
     }
 
     #[test]
