@@ -67,8 +67,8 @@ pub struct ExpertParams {
     /// Observed view: how long a person out of view is still known, seconds (MORP's memory).
     pub view_memory_s: f64,
     /// Observed view: how long a static obstacle out of view is still known, seconds (MORP's
-    /// memory). 120 s (a map of everything seen) did worse, not better: 0.70 on paper-static
-    /// seed 2 against 0.87 (timeouts in worlds 1 and 4, people in 5).
+    /// memory). 120 s (a map of everything seen) did no better: 0.70 on paper-static seed 2 in
+    /// one run against 0.77-0.87 (timeouts in worlds 1 and 4, people in 5).
     pub static_memory_s: f64,
     pub horizon_s: f64,
     pub step_s: f64,
