@@ -71,8 +71,25 @@ pub struct LocalizeRun {
     pub final_error_m: f64,
     pub mean_particles: f64,
     pub frame_time_ms: TimeStats,
+    /// Every change of the reported state, lost check and global restart, in order: what a
+    /// trial that ends on a wrong place did to get there.
+    pub events: Vec<LocalizeEvent>,
     #[serde(skip)]
     sq_errors: Vec<f64>,
+}
+
+/// One entry of [`LocalizeRun::events`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LocalizeEvent {
+    pub t_s: f64,
+    /// The state reported from this frame on; `lost_check here H elsewhere E` when lost
+    /// detection weighed a restart (inlier shares, see `LocalizeParams::lost_confirm_margin`);
+    /// `restart` when it restarted global localization; `tracking_far` when a stretch of
+    /// `Tracking` more than 0.3 m off begins.
+    pub what: String,
+    /// Distance of the reported pose from the truth, meters (for `lost_check`, the previous
+    /// frame's: the pose that was checked).
+    pub error_m: f64,
 }
 
 /// The whole run: the aggregate figures the issue asks for, then every trial.
@@ -247,6 +264,9 @@ fn run_trial(
     let mut sq_errors = Vec::new();
     let mut max_err: f64 = 0.0;
     let mut last = (LocalizationState::Lost, f64::INFINITY);
+    let mut events = Vec::new();
+    let mut last_state = None;
+    let mut was_far = false;
     while sim.next_frame_time_s() <= opts.duration_s {
         sim.run_until(sim.next_frame_time_s())?;
         if let (Some(k), None) = (opts.kidnap_at_s, kidnapped_at_s) {
@@ -304,6 +324,41 @@ fn run_trial(
             sq_errors.push(err * err);
             max_err = max_err.max(err);
         }
+        if let Some(c) = out.lost_check {
+            events.push(LocalizeEvent {
+                t_s: t,
+                what: format!(
+                    "lost_check here {:.2} elsewhere {}",
+                    c.inliers_here,
+                    c.inliers_elsewhere.map_or("none".to_string(), |f| format!("{f:.2}"))
+                ),
+                error_m: last.1,
+            });
+        }
+        if out.relocalization_started {
+            events.push(LocalizeEvent {
+                t_s: t,
+                what: "restart".into(),
+                error_m: err,
+            });
+        }
+        if last_state != Some(est.state) {
+            events.push(LocalizeEvent {
+                t_s: t,
+                what: est.state.to_string(),
+                error_m: err,
+            });
+            last_state = Some(est.state);
+        }
+        let far = est.state == LocalizationState::Tracking && err > 0.3;
+        if far && !was_far {
+            events.push(LocalizeEvent {
+                t_s: t,
+                what: "tracking_far".into(),
+                error_m: err,
+            });
+        }
+        was_far = far;
         last = (est.state, err);
         tour.drive(&mut sim, &here, t)?;
     }
@@ -331,6 +386,7 @@ fn run_trial(
         final_error_m: last.1,
         mean_particles: particles_sum / f,
         frame_time_ms: TimeStats::from_seconds(frame_s),
+        events,
         sq_errors,
     })
 }

@@ -33,7 +33,11 @@
 //!    moved by it, so it remains an independent check on the refinement.
 //! 6. **Lost detection**: a tracking estimate whose scan fits the map poorly (inlier share
 //!    below `lost_inlier_fraction` for `lost_after_scans` scans in a row) restarts global
-//!    localization: the robot was kidnapped or the estimate is wrong.
+//!    localization when the scan fits clearly better elsewhere (a branch-and-bound search
+//!    finds a pose with an inlier share of `lost_confirm_min_fit` and `lost_confirm_margin`
+//!    above the estimate's) or nowhere at all: the robot was kidnapped or the estimate is
+//!    wrong. A poor fit with no clearly better one elsewhere is a changed map (furniture
+//!    moved since it was made), and the pose is kept.
 //!
 //! Global localization ([`Localizer::start_global`]) spreads `max_particles` over the map's
 //! free space. Because a narrow depth-camera scan in a large building rarely singles out a pose
@@ -135,6 +139,17 @@ pub struct LocalizeOutcome {
     pub global_proposal: bool,
     /// Lost detection restarted global localization on this scan.
     pub relocalization_started: bool,
+    /// Lost detection's confirmation ran on this scan (its restart is `relocalization_started`).
+    pub lost_check: Option<LostCheck>,
+}
+
+/// What lost detection weighed before restarting global localization.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LostCheck {
+    /// Mean inlier share at the estimate over the poorly fitting scans.
+    pub inliers_here: f64,
+    /// Inlier share of this scan at the best pose found elsewhere, if any.
+    pub inliers_elsewhere: Option<f64>,
 }
 
 /// The particle filter. See the module doc.
@@ -158,6 +173,8 @@ pub struct Localizer {
     /// The last refined pose, moved along by odometry since.
     tracked: Option<Pose2>,
     bad_fits: usize,
+    /// Sum of the inlier shares of the `bad_fits` scans.
+    bad_fit_inliers: f64,
     /// The filter has been tracking since the last (re)start: only then can it be lost.
     has_tracked: bool,
     last_global_search_s: f64,
@@ -230,6 +247,7 @@ impl Localizer {
             },
             tracked: None,
             bad_fits: 0,
+            bad_fit_inliers: 0.0,
             has_tracked: false,
             proposal_scope: None,
             operator_prior: None,
@@ -351,6 +369,7 @@ impl Localizer {
         self.w_fast = 0.0;
         self.tracked = None;
         self.bad_fits = 0;
+        self.bad_fit_inliers = 0.0;
         self.has_tracked = false;
         self.moved_m = 0.0;
         self.turned_rad = 0.0;
@@ -411,6 +430,7 @@ impl Localizer {
             resampled: false,
             global_proposal: false,
             relocalization_started: false,
+            lost_check: None,
         };
         // 1. motion
         if let Some(prev) = self.last_odom {
@@ -462,12 +482,29 @@ impl Localizer {
             self.estimate.inlier_fraction = inliers;
             if self.has_tracked && inliers < self.params.lost_inlier_fraction {
                 self.bad_fits += 1;
+                self.bad_fit_inliers += inliers;
             } else if inliers >= self.params.lost_inlier_fraction {
                 self.bad_fits = 0;
+                self.bad_fit_inliers = 0.0;
             }
             if self.bad_fits >= self.params.lost_after_scans {
-                self.start_global();
-                out.relocalization_started = true;
+                let mean_here = self.bad_fit_inliers / self.bad_fits as f64;
+                self.bad_fits = 0;
+                self.bad_fit_inliers = 0.0;
+                let found = self.best_fit_elsewhere(scan);
+                out.lost_check = Some(LostCheck {
+                    inliers_here: mean_here,
+                    inliers_elsewhere: found,
+                });
+                let p = &self.params;
+                let restart = match found {
+                    Some(f) => f >= p.lost_confirm_min_fit && f >= mean_here + p.lost_confirm_margin,
+                    None => mean_here < 0.5 * p.lost_inlier_fraction,
+                };
+                if restart {
+                    self.start_global();
+                    out.relocalization_started = true;
+                }
             }
         }
         out.estimate = self.estimate;
@@ -901,6 +938,34 @@ impl Localizer {
             })
             .count();
         k as f64 / self.points.len() as f64
+    }
+
+    /// The lost check's confirmation (see `LocalizeParams::lost_confirm_margin`): the inlier
+    /// share of the best pose a branch-and-bound search within `global_search_window_m` of the
+    /// estimate, all yaws, finds for this scan (refined); `None` when it finds none.
+    fn best_fit_elsewhere(&mut self, scan: &Scan) -> Option<f64> {
+        let pyramid = self
+            .pyramid
+            .get_or_insert_with(|| Arc::new(PrecomputedGrids::new(self.field.match_grid(), 7)))
+            .clone();
+        let pts = scan.thinned_hits(self.params.hit_spacing_m.max(0.1));
+        if pts.len() < MIN_POINTS {
+            return None;
+        }
+        let c = self.estimate.pose;
+        let found = match_branch_and_bound(
+            &pyramid,
+            &pts,
+            &Pose2::new(c.x_m, c.y_m, 0.0),
+            self.params.global_search_window_m,
+            std::f64::consts::PI,
+            self.params.matcher.angular_step_range_m,
+            self.params.global_search_min_score,
+        )?;
+        let fine = scan.thinned_hits(self.params.hit_spacing_m);
+        let pose = match_scan(self.field.match_grid(), &fine, &found.pose, &self.params.matcher)
+            .map_or(found.pose, |r| r.pose);
+        Some(self.inlier_fraction(&pose))
     }
 
     /// Branch-and-bound match of the scan within the proposal scope plus the cloud's best
@@ -1617,6 +1682,46 @@ pub(crate) mod tests {
         }
         let k = started.expect("never declared lost");
         assert_eq!(k + 1, params().lost_after_scans, "declared lost after {} scans", k + 1);
+    }
+
+    #[test]
+    fn furniture_the_map_lacks_does_not_restart_global_localization() {
+        // The world has changed since the map was made: a cabinet now stands slanted 1-1.7 m
+        // in front of the robot and fills most of its view, so the scan fits the map poorly at
+        // the true pose (43% of its hits are on the map's walls). Lost detection used to restart global localization after `lost_after_scans`
+        // such scans (and in the Fetch office the restarted filter then tracked a look-alike
+        // 10-37 m off); no other pose fits the scan clearly better, so the pose is kept.
+        let grid = room_map();
+        let truth = route();
+        let mut world = grid.clone();
+        let t = truth[20];
+        for k in 0..=100 {
+            let f = k as f64 / 100.0;
+            let p = Point2::new(t.x_m + 0.98 + 0.7 * f, t.y_m - 0.28 + 0.9 * f);
+            if let Some(c) = world.limits().cell_of(p) {
+                world.set(c, CellState::Occupied);
+            }
+        }
+        let mut l = localizer(&grid, params(), 4);
+        l.set_pose(truth[0], 0.05, 0.03).unwrap();
+        drive(&mut l, &grid, &truth[..21], 4);
+        assert_eq!(l.state(), LocalizationState::Tracking);
+        let scan = cast(&world, &t, 90, 85f64.to_radians(), 4.0);
+        let odom = l.odom_pose();
+        let mut checks = Vec::new();
+        for k in 0..3 * params().lost_after_scans {
+            let o = l.push_scan(3.0 + 0.1 * k as f64, odom, &scan);
+            assert!(o.estimate.inlier_fraction < params().lost_inlier_fraction, "{o:?}");
+            checks.extend(o.lost_check);
+            assert!(!o.relocalization_started, "restarted after {} scans: {checks:?}", k + 1);
+        }
+        // The check did run, and the estimate stayed near the truth: the scan pins only the
+        // distance to the one wall it sees, so the pose may slide along that wall (0.54 m at
+        // this seed), but it does not jump.
+        assert_eq!(checks.len(), 3, "{checks:?}");
+        assert_ne!(l.state(), LocalizationState::Lost);
+        let (d, a) = err(l.estimate(), &t);
+        assert!(d < 1.0 && a < 0.1, "off by {d} m {a} rad");
     }
 
     #[test]

@@ -27,7 +27,7 @@ use crate::config::{check_count, check_range, ConfigError};
 use crate::nav::slam::MatcherParams;
 
 pub use field::{FieldModel, LikelihoodField};
-pub use mcl::{LocalizationState, LocalizeOutcome, Localizer, PoseEstimate};
+pub use mcl::{LocalizationState, LocalizeOutcome, Localizer, LostCheck, PoseEstimate};
 
 /// Any localization failure.
 #[derive(Debug, Error)]
@@ -149,6 +149,19 @@ pub struct LocalizeParams {
     /// localization in the console whenever the robot turned to face someone.
     pub lost_inlier_fraction: f64,
     pub lost_after_scans: usize,
+    /// ... but only when this scan fits clearly better elsewhere: a branch-and-bound search
+    /// within `global_search_window_m` of the estimate (all yaws, refined) finds a pose whose
+    /// inlier share is at least `lost_confirm_min_fit` and beats the estimate's mean share over
+    /// the poorly fitting scans by `lost_confirm_margin`; or it finds no pose at all while that
+    /// mean is below half of `lost_inlier_fraction` (the scan fits nowhere). Otherwise the map
+    /// has changed here (furniture moved), not the robot's place, and the pose is kept.
+    /// Against the Fetch office's 9_16_15 map in the 4_26_15 world, the shares at the true
+    /// pose were 0.35-0.44 here and 0.63-0.97 elsewhere; after a kidnapping, 0.00-0.23 here
+    /// and 0.90-1.00 elsewhere (session 10, 10 trials each). Restarting on every poor fit
+    /// (the behaviour before) sent the filter from the true pose to look-alikes 10-37 m off
+    /// that it then tracked.
+    pub lost_confirm_margin: f64,
+    pub lost_confirm_min_fit: f64,
     /// While not tracking, every this many seconds a branch-and-bound scan match around the
     /// heaviest cluster proposes a pose, and `global_proposal_share` of the particles are drawn around it
     /// (sensor resetting, Lenser & Veloso 2000). 0 disables.
@@ -209,6 +222,8 @@ impl Default for LocalizeParams {
             inlier_distance_m: 0.1,
             lost_inlier_fraction: 0.5,
             lost_after_scans: 30,
+            lost_confirm_margin: 0.5,
+            lost_confirm_min_fit: 0.9,
             global_search_interval_s: 1.0,
             global_proposal_share: 0.1,
             global_search_window_m: 25.0,
@@ -309,6 +324,8 @@ impl LocalizeParams {
         check_range("localize.inlier_distance_m", self.inlier_distance_m, 0.001, 10.0)?;
         check_range("localize.lost_inlier_fraction", self.lost_inlier_fraction, 0.0, 1.0)?;
         check_count("localize.lost_after_scans", self.lost_after_scans, 1, 100_000)?;
+        check_range("localize.lost_confirm_margin", self.lost_confirm_margin, 0.0, 1.0)?;
+        check_range("localize.lost_confirm_min_fit", self.lost_confirm_min_fit, 0.0, 1.0)?;
         check_range(
             "localize.global_search_interval_s",
             self.global_search_interval_s,
