@@ -417,7 +417,9 @@ impl Localizer {
         let scan = self.scanner.scan(&frame.image, &frame.intrinsics, &frame.mount);
         // The newest wheel pose, not `pose_at(frame.stamp_s)` as mapping takes: at the stamp,
         // office seed 13 reported tracking while 0.3+ m off for 14 s and kidnap seed 8
-        // recovered after 26.8 s instead of 1.1 s (session 9); not understood yet.
+        // recovered after 26.8 s instead of 1.1 s (session 9). With the filter's RNG seed
+        // offset those two runs go as well with the stamp as without (session 10: one RNG
+        // draw, not a stamp bug); the switch waits for a full comparison.
         let odom = self.odometry.pose();
         self.push_scan(frame.stamp_s, odom, &scan)
     }
