@@ -14,31 +14,17 @@ use dpoom::nav::policy::value::{rotate, HumanState, SelfState};
 
 fn schedule(policy: &str, il_episodes: usize, il_epochs: usize, rl_episodes: usize) -> TrainRlArgs {
     TrainRlArgs {
-        policy: policy.into(),
-        out: None,
-        init: None,
         il_episodes: Some(il_episodes),
         il_epochs,
-        il_lr: 0.01,
-        safety_space: 0.15,
         rl_episodes,
-        rl_lr: 0.001,
         train_batches: 4,
-        batch: 100,
-        epsilon_start: 0.5,
-        epsilon_end: 0.1,
         epsilon_decay: 4,
         target_update: 2,
-        capacity: 100_000,
-        gamma: 0.9,
         eval_every: 0,
         eval_episodes: 20,
         checkpoint_every: 0,
-        state: None,
-        resume: None,
-        threads: 1,
         seed: 7,
-        curves: None,
+        ..TrainRlArgs::defaults(policy)
     }
 }
 

@@ -118,6 +118,19 @@ pub struct TrainRlArgs {
     pub curves: Option<PathBuf>,
 }
 
+impl TrainRlArgs {
+    /// The arguments of `dpoom train-rl --policy POLICY` with every other flag at its default
+    /// (CrowdNav's schedule), for code that runs training without a command line.
+    pub fn defaults(policy: &str) -> Self {
+        #[derive(clap::Parser)]
+        struct Line {
+            #[command(flatten)]
+            args: TrainRlArgs,
+        }
+        <Line as clap::Parser>::parse_from(["train-rl", "--policy", policy]).args
+    }
+}
+
 /// First numpy case index of the training cases (seed `1000 + index`).
 pub const TRAIN_CASE_BASE: u64 = 100_000;
 /// First numpy case index of the validation cases.
@@ -1084,31 +1097,19 @@ mod tests {
     /// batches each, the target network refreshed every other episode.
     fn tiny(policy: &str) -> TrainRlArgs {
         TrainRlArgs {
-            policy: policy.into(),
-            out: None,
-            init: None,
             il_episodes: Some(3),
             il_epochs: 1,
-            il_lr: 0.01,
-            safety_space: 0.15,
             rl_episodes: 5,
-            rl_lr: 0.001,
             train_batches: 2,
             batch: 8,
-            epsilon_start: 0.5,
-            epsilon_end: 0.1,
             epsilon_decay: 3,
             target_update: 2,
             capacity: 150,
-            gamma: 0.9,
             eval_every: 0,
             eval_episodes: 1,
             checkpoint_every: 0,
-            state: None,
-            resume: None,
-            threads: 1,
             seed: 7,
-            curves: None,
+            ..TrainRlArgs::defaults(policy)
         }
     }
 
@@ -1122,14 +1123,32 @@ mod tests {
         t
     }
 
+    /// Runs `args` with its state written to a temporary file and a stop requested once
+    /// `stop_after` RL episodes are done (0: from the start, so after the first).
+    fn stopped_run(args: &TrainRlArgs, stop_after: usize) -> (tempfile::TempDir, PathBuf, RlReport) {
+        let dir = tempfile::tempdir().unwrap();
+        let state_path = dir.path().join("run.train-state");
+        let stop = std::sync::atomic::AtomicBool::new(stop_after == 0);
+        let mut progress = |line: &str| {
+            if line.starts_with(&format!("rl: episode {stop_after}/")) {
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        };
+        let control = Control {
+            state_path: Some(&state_path),
+            stop: Some(&stop),
+        };
+        let report = train(args, None, None, control, &mut progress).unwrap();
+        assert!(state_path.exists());
+        (dir, state_path, report)
+    }
+
     /// A run stopped after episode 2 and resumed from its state file ends bit for bit where
     /// the same run without the stop ends: weights, curve and validation. The replay memory
     /// wraps (capacity 150) and the target network is refreshed across the stop, so every part
     /// of the state matters.
     #[test]
     fn a_stopped_run_resumes_exactly() {
-        let dir = tempfile::tempdir().unwrap();
-        let state_path = dir.path().join("run.train-state");
         // CADRL: the state is the same for both networks, and SARL's lookahead is 5x slower in
         // the test profile. Two threads: the shards' sums are restored like the rest.
         let args = TrainRlArgs {
@@ -1139,19 +1158,8 @@ mod tests {
         let straight = train(&args, None, None, Control::default(), &mut |_| {}).unwrap();
         assert!(straight.stopped_at.is_none());
 
-        let stop = std::sync::atomic::AtomicBool::new(false);
-        let mut progress = |line: &str| {
-            if line.starts_with("rl: episode 2/") {
-                stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            }
-        };
-        let control = Control {
-            state_path: Some(&state_path),
-            stop: Some(&stop),
-        };
-        let first = train(&args, None, None, control, &mut progress).unwrap();
+        let (_dir, state_path, first) = stopped_run(&args, 2);
         assert_eq!(first.stopped_at, Some(2));
-        assert!(state_path.exists());
 
         let mut lines = Vec::new();
         let resumed = train(
@@ -1177,21 +1185,12 @@ mod tests {
     /// flag or the file named.
     #[test]
     fn bad_resumes_are_refused() {
-        let dir = tempfile::tempdir().unwrap();
-        let state_path = dir.path().join("run.train-state");
         let args = TrainRlArgs {
             rl_episodes: 3,
             ..tiny("cadrl")
         };
-        let stop = std::sync::atomic::AtomicBool::new(true);
-        let control = Control {
-            state_path: Some(&state_path),
-            stop: Some(&stop),
-        };
-        assert_eq!(
-            train(&args, None, None, control, &mut |_| {}).unwrap().stopped_at,
-            Some(1)
-        );
+        let (dir, state_path, first) = stopped_run(&args, 0);
+        assert_eq!(first.stopped_at, Some(1));
         let resume = |a: &TrainRlArgs, path: &Path| {
             train(a, None, Some(path.to_path_buf()), Control::default(), &mut |_| {})
                 .err()
@@ -1282,31 +1281,19 @@ mod tests {
     #[test]
     fn bad_schedules_are_refused_with_the_flag_named() {
         let base = TrainRlArgs {
-            policy: "sarl".into(),
-            out: None,
-            init: None,
             il_episodes: Some(1),
             il_epochs: 1,
-            il_lr: 0.01,
-            safety_space: 0.15,
             rl_episodes: 0,
-            rl_lr: 0.001,
             train_batches: 1,
             batch: 10,
-            epsilon_start: 0.5,
-            epsilon_end: 0.1,
             epsilon_decay: 10,
             target_update: 5,
             capacity: 100,
-            gamma: 0.9,
             eval_every: 0,
             eval_episodes: 1,
             checkpoint_every: 0,
-            state: None,
-            resume: None,
-            threads: 1,
             seed: 1,
-            curves: None,
+            ..TrainRlArgs::defaults("sarl")
         };
         let e = check_args(&TrainRlArgs {
             epsilon_start: 1.5,
