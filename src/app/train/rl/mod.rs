@@ -599,7 +599,15 @@ pub fn train(
             ));
             run
         }
-        None => imitation(&schedule, start, &p, args.eval_episodes, progress)?,
+        None => {
+            let run = imitation(&schedule, start, &p, args.eval_episodes, progress)?;
+            // Imitation is minutes to an hour of work: a stop before the first RL checkpoint
+            // resumes from its end.
+            if let (Some(path), true) = (control.state_path, args.rl_episodes > 0) {
+                state::save(&run, run.wall_before_s + began.elapsed().as_secs_f64(), path)?;
+            }
+            run
+        }
     };
     let humans = p.human_num;
     let gamma_bar = args.gamma.powf(p.time_step_s * p.robot_v_pref_mps);
@@ -1179,6 +1187,33 @@ mod tests {
 
         // The weights at the stop are not the final ones: the comparison can tell.
         assert_ne!(flat_params(&first.net), flat_params(&straight.net));
+    }
+
+    /// The state is written as soon as imitation ends, so a stop before the first RL
+    /// checkpoint loses no imitation work.
+    #[test]
+    fn the_state_is_written_when_imitation_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let state_path = dir.path().join("run.train-state");
+        let args = TrainRlArgs {
+            rl_episodes: 2,
+            ..tiny("cadrl")
+        };
+        let mut seen = false;
+        let control = Control {
+            state_path: Some(&state_path),
+            stop: None,
+        };
+        train(&args, None, None, control, &mut |line: &str| {
+            if line.starts_with("rl: episode 1/") {
+                seen = state_path.exists();
+            }
+        })
+        .unwrap();
+        assert!(seen, "no state on disk during the first RL episode");
+        let run = state::load(&state_path, &state::Schedule::of(&args, false).unwrap()).unwrap();
+        assert_eq!(run.episodes_done, 0, "the imitation-end state");
+        assert!(!run.memory.is_empty());
     }
 
     /// A changed schedule, a corrupt file and a file that is not a state are refused with the
