@@ -300,28 +300,28 @@ async fn console_main(
     let mut backend_done = false;
     let mut control_done = false;
     let mut slam_done = false;
+    // A task that ends stops the robot and tells the control task (and so the screen) why.
+    let task_ended = |task: &str, r: Result<anyhow::Result<()>, tokio::task::JoinError>| {
+        shared.estop.store(true, Ordering::SeqCst);
+        let why = describe_end(task, r.map_err(anyhow::Error::from).and_then(|x| x));
+        let _ = fault_tx.send(Some(why.clone()));
+        why
+    };
     let ui_result = loop {
         tokio::select! {
             r = &mut ui => break r,
             r = &mut slam, if !slam_done => {
                 slam_done = true;
-                shared.estop.store(true, Ordering::SeqCst);
-                let why = describe_end("SLAM", r.map_err(anyhow::Error::from).and_then(|x| x));
-                let _ = fault_tx.send(Some(why));
+                task_ended("SLAM", r);
             }
             r = &mut backend, if !backend_done => {
                 backend_done = true;
-                shared.estop.store(true, Ordering::SeqCst);
-                let why = describe_end("backend", r.map_err(anyhow::Error::from).and_then(|x| x));
-                let _ = fault_tx.send(Some(why));
+                task_ended("backend", r);
             }
             r = &mut control, if !control_done => {
                 control_done = true;
-                shared.estop.store(true, Ordering::SeqCst);
-                let why = describe_end("control", r.map_err(anyhow::Error::from).and_then(|x| x));
-                let _ = fault_tx.send(Some(why.clone()));
                 // The control task publishes telemetry; with it gone, say so directly.
-                eprintln!("dpoom: {why}");
+                eprintln!("dpoom: {}", task_ended("control", r));
             }
         }
     };
