@@ -177,6 +177,15 @@ pub struct Localizer {
     bad_fit_inliers: f64,
     /// The filter has been tracking since the last (re)start: only then can it be lost.
     has_tracked: bool,
+    /// A lost check found the scan fitting poorly here and nothing clearly better elsewhere
+    /// (a changed map, or a look-alike the check cannot tell from the truth): until the scan
+    /// fits again a tracking estimate is reported as `Converging`.
+    doubtful: bool,
+    /// The reported state is `Converging` for that doubt while the filter itself is tracking.
+    /// The filter goes on as tracking (hysteresis, no proposals, no random samples): run as
+    /// not tracking, its proposals moved it onto look-alikes 11-13 m off in the changed Fetch
+    /// office within a second.
+    demoted: bool,
     last_global_search_s: f64,
     /// Where the proposal search looks, as (half-width m, yaw half-width rad): around an
     /// operator's pose, within its uncertainty; `None` after a global start, the whole
@@ -249,6 +258,8 @@ impl Localizer {
             bad_fits: 0,
             bad_fit_inliers: 0.0,
             has_tracked: false,
+            doubtful: false,
+            demoted: false,
             proposal_scope: None,
             operator_prior: None,
             last_global_search_s: f64::NEG_INFINITY,
@@ -282,6 +293,15 @@ impl Localizer {
 
     pub fn pose(&self) -> Pose2 {
         self.estimate.pose
+    }
+
+    /// The filter's own state: `Tracking` while a doubt reports it as `Converging`.
+    fn filter_state(&self) -> LocalizationState {
+        if self.demoted {
+            LocalizationState::Tracking
+        } else {
+            self.estimate.state
+        }
     }
 
     pub fn state(&self) -> LocalizationState {
@@ -371,6 +391,8 @@ impl Localizer {
         self.bad_fits = 0;
         self.bad_fit_inliers = 0.0;
         self.has_tracked = false;
+        self.doubtful = false;
+        self.demoted = false;
         self.moved_m = 0.0;
         self.turned_rad = 0.0;
         self.force_update = true;
@@ -450,7 +472,7 @@ impl Localizer {
         let enough_to_update = self.points.len() + self.rays.len() >= MIN_POINTS;
         // Global proposal while not tracking.
         if enough
-            && self.estimate.state != LocalizationState::Tracking
+            && self.filter_state() != LocalizationState::Tracking
             && self.params.global_search_interval_s > 0.0
             && self.params.global_proposal_share > 0.0
             && stamp_s - self.last_global_search_s >= self.params.global_search_interval_s
@@ -476,7 +498,7 @@ impl Localizer {
         }
         // 4. estimate, 5. refinement
         self.compute_estimate();
-        self.has_tracked |= self.estimate.state == LocalizationState::Tracking;
+        self.has_tracked |= self.filter_state() == LocalizationState::Tracking;
         self.refine(scan);
         // 6. lost detection
         if enough {
@@ -488,6 +510,7 @@ impl Localizer {
             } else if inliers >= self.params.lost_inlier_fraction {
                 self.bad_fits = 0;
                 self.bad_fit_inliers = 0.0;
+                self.doubtful = false;
             }
             if self.bad_fits >= self.params.lost_after_scans {
                 let mean_here = self.bad_fit_inliers / self.bad_fits as f64;
@@ -506,7 +529,13 @@ impl Localizer {
                 if restart {
                     self.start_global();
                     out.relocalization_started = true;
+                } else {
+                    self.doubtful = true;
                 }
+            }
+            if self.doubtful && self.estimate.state == LocalizationState::Tracking {
+                self.estimate.state = LocalizationState::Converging;
+                self.demoted = true;
             }
         }
         out.estimate = self.estimate;
@@ -738,7 +767,7 @@ impl Localizer {
         // scan better than the true pose for a few frames (measured in the console: the reported
         // pose jumped 2.9 m for three frames while turning to face someone). A robot that is
         // really lost fails the fit check below and restarts global localization.
-        let p_random = if self.w_slow > 0.0 && self.estimate.state != LocalizationState::Tracking {
+        let p_random = if self.w_slow > 0.0 && self.filter_state() != LocalizationState::Tracking {
             (1.0 - self.w_fast / self.w_slow).max(0.0)
         } else {
             0.0
@@ -868,7 +897,7 @@ impl Localizer {
         let p = &self.params;
         let sxy = (cov[0][0] + cov[1][1]).max(0.0).sqrt();
         let syaw = cov[2][2].max(0.0).sqrt();
-        let was_tracking = self.estimate.state == LocalizationState::Tracking;
+        let was_tracking = self.filter_state() == LocalizationState::Tracking;
         // Hysteresis: once tracking, twice the thresholds and a smaller share keep it.
         let k = if was_tracking { 2.0 } else { 1.0 };
         let share = if was_tracking { 0.6 } else { 0.8 };
@@ -890,6 +919,7 @@ impl Localizer {
             inlier_fraction: self.estimate.inlier_fraction,
             refined: false,
         };
+        self.demoted = false;
     }
 
     /// Scan matching against the map around the best prediction; see the module doc.
@@ -1711,11 +1741,16 @@ pub(crate) mod tests {
         let scan = cast(&world, &t, 90, 85f64.to_radians(), 4.0);
         let odom = l.odom_pose();
         let mut checks = Vec::new();
-        for k in 0..3 * params().lost_after_scans {
+        let scans = 3 * params().lost_after_scans;
+        for k in 0..scans {
             let o = l.push_scan(3.0 + 0.1 * k as f64, odom, &scan);
             assert!(o.estimate.inlier_fraction < params().lost_inlier_fraction, "{o:?}");
             checks.extend(o.lost_check);
             assert!(!o.relocalization_started, "restarted after {} scans: {checks:?}", k + 1);
+            // A declined check leaves a doubt: the estimate is not reported as tracking.
+            if !checks.is_empty() {
+                assert_eq!(o.estimate.state, LocalizationState::Converging, "after {} scans", k + 1);
+            }
         }
         // The check did run, and the estimate stayed near the truth: the scan pins only the
         // distance to the one wall it sees, so the pose may slide along that wall (0.54 m at
@@ -1724,6 +1759,15 @@ pub(crate) mod tests {
         assert_ne!(l.state(), LocalizationState::Lost);
         let (d, a) = err(l.estimate(), &t);
         assert!(d < 1.0 && a < 0.1, "off by {d} m {a} rad");
+        // Past the cabinet the scans fit the map again: the doubt goes and tracking resumes.
+        let mut odom = odom;
+        let back = (21..truth.len().min(120)).find(|&k| {
+            odom = odom.compose(&truth[k - 1].between(&truth[k]));
+            let scan = cast(&grid, &truth[k], 90, 85f64.to_radians(), 4.0);
+            let o = l.push_scan(3.0 + 0.1 * (scans + k) as f64, odom, &scan);
+            o.estimate.state == LocalizationState::Tracking
+        });
+        assert!(back.is_some(), "{:?}", l.estimate());
     }
 
     #[test]
