@@ -772,6 +772,7 @@ fn snapshot(
     t.estop = autonomy.estop();
     t.slam_mode = v.slam.mode;
     t.localized = v.slam.localized();
+    t.localization = v.slam.localization.zip(v.slam.localization_sigma_xy_m);
     t.battery_v = v.battery_v;
     t.battery_warn_v = cfg.sim.battery.warn_v;
     t.battery_full_v = cfg.sim.battery.full_v;

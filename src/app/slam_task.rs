@@ -93,6 +93,8 @@ pub struct SlamSnapshot {
     pub mode: SlamMode,
     /// Localization's state; `None` while mapping.
     pub localization: Option<LocalizationState>,
+    /// Localization's position standard deviation, meters; `None` while mapping.
+    pub localization_sigma_xy_m: Option<f64>,
     /// Bumped whenever `map` (and `planning`) are replaced.
     pub map_version: u64,
     pub map: Option<Arc<OccupancyGrid>>,
@@ -104,11 +106,16 @@ pub struct SlamSnapshot {
 }
 
 impl SlamSnapshot {
-    /// Whether the pose can be driven on: mapping (its own map), or localization tracking.
+    /// Whether the pose can be driven on: mapping (its own map), or localization tracking or
+    /// in doubt. A doubt is driven through: stopped in front of furniture the map lacks, the
+    /// robot would keep the scan that caused it forever (MORP still avoids what the camera sees).
     pub fn localized(&self) -> bool {
         match self.mode {
             SlamMode::Mapping => true,
-            SlamMode::Localization => self.localization == Some(LocalizationState::Tracking),
+            SlamMode::Localization => matches!(
+                self.localization,
+                Some(LocalizationState::Tracking | LocalizationState::Doubtful)
+            ),
         }
     }
 }
@@ -191,6 +198,7 @@ pub fn start(
         map_from_base: engine.pose(),
         mode: engine.mode(),
         localization: engine.localization().map(|e| e.state),
+        localization_sigma_xy_m: engine.localization().map(|e| e.sigma_xy_m()),
         map_version: 0,
         map: None,
         planning: None,
@@ -279,14 +287,18 @@ impl SlamWorker {
                 s.map_from_base = outcome.map_from_base;
                 s.mode = outcome.mode;
                 s.localization = outcome.localization;
+                s.localization_sigma_xy_m = self.engine.localization().map(|e| e.sigma_xy_m());
                 s.frames += 1;
                 if s.mode == SlamMode::Mapping && frame.stamp_s >= self.next_map_s {
                     self.next_map_s = frame.stamp_s + MAP_PERIOD_S;
                     self.publish_map();
                 }
                 self.snapshot.frame_ms = t0.elapsed().as_secs_f64() * 1e3;
-                self.out.send_replace(Arc::new(self.snapshot.clone()));
+                // Idle before the snapshot goes out: whoever sees this frame's snapshot can hand
+                // over the next frame (the other way round, a frame offered right after the
+                // snapshot was skipped, and a test that waits for each frame waited forever).
                 self.busy.store(false, Ordering::Release);
+                self.out.send_replace(Arc::new(self.snapshot.clone()));
             }
             SlamInput::SetMode(mode) => self.set_mode(mode),
             SlamInput::SetPose(pose) => {
@@ -298,6 +310,8 @@ impl SlamWorker {
                             Ok(()) => {
                                 self.snapshot.map_from_base = pose;
                                 self.snapshot.localization = self.engine.localization().map(|e| e.state);
+                                self.snapshot.localization_sigma_xy_m =
+                                    self.engine.localization().map(|e| e.sigma_xy_m());
                                 self.out.send_replace(Arc::new(self.snapshot.clone()));
                                 self.log(
                                     stamp,
@@ -338,6 +352,7 @@ impl SlamWorker {
                 self.snapshot.mode = self.engine.mode();
                 self.snapshot.map_from_base = self.engine.pose();
                 self.snapshot.localization = self.engine.localization().map(|e| e.state);
+                self.snapshot.localization_sigma_xy_m = self.engine.localization().map(|e| e.sigma_xy_m());
                 // Localization's map is the mapping session's final map; mapping shows its own
                 // from the next frame on.
                 self.next_map_s = f64::NEG_INFINITY;
@@ -413,8 +428,7 @@ mod tests {
             if let Some(f) = sim.poll_frame().unwrap() {
                 let before = rx.borrow().frames;
                 assert!(link.offer_frame(&Arc::new(f)));
-                // A hang guard, not a timing check: one frame took over 10 s once, in the
-                // dev profile with the whole suite sharing 2 cores.
+                // A hang guard, not a timing check.
                 let deadline = Instant::now() + std::time::Duration::from_secs(60);
                 while rx.borrow().frames == before {
                     assert!(Instant::now() < deadline, "the SLAM task did not answer");
@@ -542,5 +556,31 @@ mod tests {
         assert_eq!(link.drops(), 10);
         drop(worker);
         assert!(!link.send(SlamInput::Sensor(SensorMsg::Imu(imu))), "the task is gone");
+    }
+
+    #[test]
+    fn goals_are_driven_on_while_tracking_or_in_doubt_and_wait_otherwise() {
+        let snap = |mode, localization| SlamSnapshot {
+            stamp_s: None,
+            map_from_base: Pose2::IDENTITY,
+            mode,
+            localization,
+            localization_sigma_xy_m: None,
+            map_version: 0,
+            map: None,
+            planning: None,
+            frames: 0,
+            frame_ms: 0.0,
+        };
+        assert!(snap(SlamMode::Mapping, None).localized());
+        for (state, drive) in [
+            (LocalizationState::Lost, false),
+            (LocalizationState::Converging, false),
+            (LocalizationState::Doubtful, true),
+            (LocalizationState::Tracking, true),
+        ] {
+            assert_eq!(snap(SlamMode::Localization, Some(state)).localized(), drive, "{state}");
+        }
+        assert!(!snap(SlamMode::Localization, None).localized());
     }
 }

@@ -44,6 +44,7 @@ pub enum LocalPolicyKind {
 }
 
 /// SLAM's mode: the engine's own type, so the console, the recorder and SLAM cannot disagree.
+pub use crate::nav::localize::LocalizationState;
 pub use crate::nav::slam::mode::SlamMode;
 
 /// The one-line answer to "why is it not moving?".
@@ -152,7 +153,10 @@ pub struct Telemetry {
     pub local_policy: LocalPolicyKind,
     pub estop: bool,
     pub slam_mode: SlamMode,
+    /// The pose can be driven on (mapping, or localization tracking or in doubt).
     pub localized: bool,
+    /// Localization's state and position standard deviation (m); `None` while mapping.
+    pub localization: Option<(LocalizationState, f64)>,
     pub battery_v: Option<f64>,
     pub battery_warn_v: f64,
     pub battery_full_v: f64,
@@ -193,6 +197,7 @@ impl Telemetry {
             estop: false,
             slam_mode: SlamMode::Mapping,
             localized: false,
+            localization: None,
             battery_v: None,
             battery_warn_v: 11.1,
             battery_full_v: 12.6,

@@ -179,6 +179,29 @@ pub fn battery_gauge(fraction: f64) -> String {
     format!("{}{}", "█".repeat(full), "░".repeat(8 - full))
 }
 
+/// Whether the pose can be driven on and, while localizing, how sure localization is.
+pub fn localization_span(t: &crate::app::telemetry::Telemetry, th: &super::theme::Theme) -> Span<'static> {
+    use crate::app::telemetry::LocalizationState as S;
+    match t.localization {
+        Some((state, sigma_xy_m)) => {
+            let text = match state {
+                S::Lost => "LOST (global localization)".to_string(),
+                S::Converging => format!("converging ±{sigma_xy_m:.2} m"),
+                S::Doubtful => format!("DOUBTFUL ±{sigma_xy_m:.2} m (scan fits the map poorly)"),
+                S::Tracking => format!("tracking ±{sigma_xy_m:.2} m"),
+            };
+            let style = match state {
+                S::Tracking => th.fg(Role::Good),
+                S::Doubtful | S::Converging => th.alert(Role::Warn),
+                S::Lost => th.alert(Role::Danger),
+            };
+            Span::styled(text, style)
+        }
+        None if t.localized => Span::styled("localized", th.fg(Role::Good)),
+        None => Span::styled("NOT LOCALIZED", th.alert(Role::Warn)),
+    }
+}
+
 fn render_status(state: &UiState, area: Rect, frame: &mut Frame) {
     let t = &state.telemetry;
     let th = &state.theme;
@@ -203,11 +226,7 @@ fn render_status(state: &UiState, area: Rect, frame: &mut Frame) {
     ));
     l1.push(sep());
     l1.push(Span::raw(format!("SLAM {} ", slam_label(t.slam_mode))));
-    l1.push(if t.localized {
-        Span::styled("localized", th.fg(Role::Good))
-    } else {
-        Span::styled("NOT LOCALIZED", th.alert(Role::Warn))
-    });
+    l1.push(localization_span(t, th));
     l1.push(sep());
     match t.battery_v {
         Some(v) => {
@@ -447,6 +466,28 @@ mod tests {
         }
         assert!(ConsoleLayout::new(Rect::new(0, 0, 59, 24)).is_none());
         assert!(ConsoleLayout::new(Rect::new(0, 0, 80, 19)).is_none());
+    }
+
+    #[test]
+    fn the_status_line_says_how_sure_localization_is() {
+        use crate::app::telemetry::{LocalizationState as S, Telemetry};
+        let th = super::super::theme::Theme::new(super::super::theme::ColorMode::TrueColor);
+        let mut t = Telemetry::empty("sim");
+        t.localized = true;
+        assert_eq!(localization_span(&t, &th).content, "localized");
+        t.localized = false;
+        assert_eq!(localization_span(&t, &th).content, "NOT LOCALIZED");
+        for (state, want) in [
+            (S::Tracking, "tracking ±0.04 m"),
+            (S::Converging, "converging ±0.04 m"),
+            (S::Doubtful, "DOUBTFUL ±0.04 m (scan fits the map poorly)"),
+            (S::Lost, "LOST (global localization)"),
+        ] {
+            t.localization = Some((state, 0.041));
+            let span = localization_span(&t, &th);
+            assert_eq!(span.content, want);
+            assert_eq!(span.style == th.fg(Role::Good), state == S::Tracking, "{state}");
+        }
     }
 
     #[test]

@@ -359,6 +359,21 @@ fn telemetry_events(old: &Telemetry, new: &Telemetry) -> Vec<(LogLevel, String)>
     if old.slam_mode != new.slam_mode {
         ev.push((LogLevel::Info, format!("SLAM mode: {}", slam_label(new.slam_mode))));
     }
+    let state_of = |t: &Telemetry| t.localization.map(|(s, _)| s);
+    if let (Some(state), true) = (state_of(new), state_of(old) != state_of(new)) {
+        use crate::app::telemetry::LocalizationState as S;
+        ev.push(match state {
+            S::Tracking => (LogLevel::Info, "localization: tracking".to_string()),
+            S::Converging => (LogLevel::Info, "localization: converging".to_string()),
+            S::Doubtful => (
+                LogLevel::Warn,
+                "localization: in doubt (the scan fits the map poorly here and no better elsewhere: \
+                 moved furniture, or a look-alike place); driving on"
+                    .to_string(),
+            ),
+            S::Lost => (LogLevel::Warn, "localization: lost, relocalizing globally".to_string()),
+        });
+    }
     if old.localized != new.localized {
         ev.push(if new.localized {
             (LogLevel::Info, "localized".to_string())
@@ -1128,6 +1143,40 @@ mod tests {
         let n = s.log.lines.len();
         set_telemetry(&mut s, |_| {});
         assert_eq!(s.log.lines.len(), n, "an unchanged snapshot logs nothing");
+    }
+
+    #[test]
+    fn localization_state_changes_are_logged_once_each() {
+        use crate::app::telemetry::LocalizationState as S;
+        let mut s = state();
+        let mut logged = Vec::new();
+        for (state, sigma) in [
+            (S::Tracking, 0.04),
+            (S::Tracking, 0.05),
+            (S::Doubtful, 0.05),
+            (S::Lost, 3.0),
+        ] {
+            let n = s.log.lines.len();
+            set_telemetry(&mut s, |t| t.localization = Some((state, sigma)));
+            logged.extend(s.log.lines.iter().skip(n).map(|l| (l.level, l.text.clone())));
+        }
+        let texts: Vec<&str> = logged.iter().map(|(_, t)| t.as_str()).collect();
+        assert_eq!(
+            texts.iter().filter(|t| t.starts_with("localization: ")).count(),
+            3,
+            "{texts:?}"
+        );
+        assert!(texts.contains(&"localization: tracking"), "{texts:?}");
+        assert!(
+            logged
+                .iter()
+                .any(|(l, t)| *l == LogLevel::Warn && t.starts_with("localization: in doubt")),
+            "{logged:?}"
+        );
+        assert!(
+            texts.contains(&"localization: lost, relocalizing globally"),
+            "{texts:?}"
+        );
     }
 
     #[test]

@@ -37,7 +37,8 @@
 //!    finds a pose with an inlier share of `lost_confirm_min_fit` and `lost_confirm_margin`
 //!    above the estimate's) or nowhere at all: the robot was kidnapped or the estimate is
 //!    wrong. A poor fit with no clearly better one elsewhere is a changed map (furniture
-//!    moved since it was made), and the pose is kept.
+//!    moved since it was made) or a look-alike the check cannot tell from the truth: the pose
+//!    is kept and reported `Doubtful` until the scan fits again.
 //!
 //! Global localization ([`Localizer::start_global`]) spreads `max_particles` over the map's
 //! free space. Because a narrow depth-camera scan in a large building rarely singles out a pose
@@ -82,6 +83,11 @@ pub enum LocalizationState {
     Lost,
     /// One or a few hypotheses, not yet tight.
     Converging,
+    /// Was tracking, but lost detection found the scan fitting the map poorly here and no
+    /// clearly better fit elsewhere: a changed map (furniture moved since it was made), or a
+    /// look-alike place the check cannot tell from the truth. The pose is kept, and driven on,
+    /// until the scan fits again.
+    Doubtful,
     /// One tight hypothesis that fits the scan.
     Tracking,
 }
@@ -91,6 +97,7 @@ impl std::fmt::Display for LocalizationState {
         f.write_str(match self {
             Self::Lost => "lost",
             Self::Converging => "converging",
+            Self::Doubtful => "doubtful",
             Self::Tracking => "tracking",
         })
     }
@@ -177,15 +184,9 @@ pub struct Localizer {
     bad_fit_inliers: f64,
     /// The filter has been tracking since the last (re)start: only then can it be lost.
     has_tracked: bool,
-    /// A lost check found the scan fitting poorly here and nothing clearly better elsewhere
-    /// (a changed map, or a look-alike the check cannot tell from the truth): until the scan
-    /// fits again a tracking estimate is reported as `Converging`.
+    /// A lost check found the scan fitting poorly here and nothing clearly better elsewhere:
+    /// until the scan fits again a tracking estimate is reported as `Doubtful`.
     doubtful: bool,
-    /// The reported state is `Converging` for that doubt while the filter itself is tracking.
-    /// The filter goes on as tracking (hysteresis, no proposals, no random samples): run as
-    /// not tracking, its proposals moved it onto look-alikes 11-13 m off in the changed Fetch
-    /// office within a second.
-    demoted: bool,
     last_global_search_s: f64,
     /// Where the proposal search looks, as (half-width m, yaw half-width rad): around an
     /// operator's pose, within its uncertainty; `None` after a global start, the whole
@@ -259,7 +260,6 @@ impl Localizer {
             bad_fit_inliers: 0.0,
             has_tracked: false,
             doubtful: false,
-            demoted: false,
             proposal_scope: None,
             operator_prior: None,
             last_global_search_s: f64::NEG_INFINITY,
@@ -295,12 +295,13 @@ impl Localizer {
         self.estimate.pose
     }
 
-    /// The filter's own state: `Tracking` while a doubt reports it as `Converging`.
+    /// The filter's own state: a doubtful estimate goes on as tracking (hysteresis, no
+    /// proposals, no random samples). Run as not tracking, its proposals moved it onto
+    /// look-alikes 11-13 m off within a second in the changed Fetch office.
     fn filter_state(&self) -> LocalizationState {
-        if self.demoted {
-            LocalizationState::Tracking
-        } else {
-            self.estimate.state
+        match self.estimate.state {
+            LocalizationState::Doubtful => LocalizationState::Tracking,
+            s => s,
         }
     }
 
@@ -392,7 +393,6 @@ impl Localizer {
         self.bad_fit_inliers = 0.0;
         self.has_tracked = false;
         self.doubtful = false;
-        self.demoted = false;
         self.moved_m = 0.0;
         self.turned_rad = 0.0;
         self.force_update = true;
@@ -534,8 +534,7 @@ impl Localizer {
                 }
             }
             if self.doubtful && self.estimate.state == LocalizationState::Tracking {
-                self.estimate.state = LocalizationState::Converging;
-                self.demoted = true;
+                self.estimate.state = LocalizationState::Doubtful;
             }
         }
         out.estimate = self.estimate;
@@ -919,7 +918,6 @@ impl Localizer {
             inlier_fraction: self.estimate.inlier_fraction,
             refined: false,
         };
-        self.demoted = false;
     }
 
     /// Scan matching against the map around the best prediction; see the module doc.
@@ -1716,6 +1714,60 @@ pub(crate) mod tests {
         assert_eq!(k + 1, params().lost_after_scans, "declared lost after {} scans", k + 1);
     }
 
+    /// `grid` with a cabinet slanted 1-1.7 m in front of `t`, filling most of its view.
+    fn with_cabinet(grid: &OccupancyGrid, t: &Pose2) -> OccupancyGrid {
+        let mut world = grid.clone();
+        for k in 0..=100 {
+            let f = k as f64 / 100.0;
+            let p = Point2::new(t.x_m + 0.98 + 0.7 * f, t.y_m - 0.28 + 0.9 * f);
+            if let Some(c) = world.limits().cell_of(p) {
+                world.set(c, CellState::Occupied);
+            }
+        }
+        world
+    }
+
+    #[test]
+    fn a_declined_lost_check_reports_doubtful_until_the_scan_fits_again() {
+        // Tracking, standing still; the cabinet appears (moved in front of the robot). The
+        // robot does not move, so the filter's cloud stays tight, but the scan fits the map
+        // poorly and no other pose clearly better: the pose is kept, and reported `Doubtful`,
+        // not `Tracking`, until the scan fits the map again.
+        let grid = room_map();
+        let truth = route();
+        let t = truth[20];
+        let world = with_cabinet(&grid, &t);
+        let mut l = localizer(&grid, params(), 4);
+        l.set_pose(truth[0], 0.05, 0.03).unwrap();
+        drive(&mut l, &grid, &truth[..21], 4);
+        let odom = l.odom_pose();
+        let clean = cast(&grid, &t, 90, 85f64.to_radians(), 4.0);
+        let mut stamp_s = 3.0;
+        let mut push = |l: &mut Localizer, scan: &Scan| {
+            stamp_s += 0.1;
+            l.push_scan(stamp_s, odom, scan)
+        };
+        assert_eq!(push(&mut l, &clean).estimate.state, LocalizationState::Tracking);
+        let cabinet = cast(&world, &t, 90, 85f64.to_radians(), 4.0);
+        let mut checked = false;
+        for k in 0..2 * params().lost_after_scans {
+            let o = push(&mut l, &cabinet);
+            assert!(!o.relocalization_started, "scan {k}: {o:?}");
+            let before = !checked;
+            checked |= o.lost_check.is_some();
+            let want = if checked {
+                LocalizationState::Doubtful
+            } else {
+                LocalizationState::Tracking
+            };
+            assert_eq!(o.estimate.state, want, "scan {k}, checked before: {}", !before);
+        }
+        assert!(checked);
+        assert_eq!(l.state(), LocalizationState::Doubtful);
+        // The cabinet goes: the scan fits again and the doubt with it.
+        assert_eq!(push(&mut l, &clean).estimate.state, LocalizationState::Tracking);
+    }
+
     #[test]
     fn furniture_the_map_lacks_does_not_restart_global_localization() {
         // The world has changed since the map was made: a cabinet now stands slanted 1-1.7 m
@@ -1725,15 +1777,8 @@ pub(crate) mod tests {
         // 10-37 m off); no other pose fits the scan clearly better, so the pose is kept.
         let grid = room_map();
         let truth = route();
-        let mut world = grid.clone();
         let t = truth[20];
-        for k in 0..=100 {
-            let f = k as f64 / 100.0;
-            let p = Point2::new(t.x_m + 0.98 + 0.7 * f, t.y_m - 0.28 + 0.9 * f);
-            if let Some(c) = world.limits().cell_of(p) {
-                world.set(c, CellState::Occupied);
-            }
-        }
+        let world = with_cabinet(&grid, &t);
         let mut l = localizer(&grid, params(), 4);
         l.set_pose(truth[0], 0.05, 0.03).unwrap();
         drive(&mut l, &grid, &truth[..21], 4);
@@ -1741,16 +1786,11 @@ pub(crate) mod tests {
         let scan = cast(&world, &t, 90, 85f64.to_radians(), 4.0);
         let odom = l.odom_pose();
         let mut checks = Vec::new();
-        let scans = 3 * params().lost_after_scans;
-        for k in 0..scans {
+        for k in 0..3 * params().lost_after_scans {
             let o = l.push_scan(3.0 + 0.1 * k as f64, odom, &scan);
             assert!(o.estimate.inlier_fraction < params().lost_inlier_fraction, "{o:?}");
             checks.extend(o.lost_check);
             assert!(!o.relocalization_started, "restarted after {} scans: {checks:?}", k + 1);
-            // A declined check leaves a doubt: the estimate is not reported as tracking.
-            if !checks.is_empty() {
-                assert_eq!(o.estimate.state, LocalizationState::Converging, "after {} scans", k + 1);
-            }
         }
         // The check did run, and the estimate stayed near the truth: the scan pins only the
         // distance to the one wall it sees, so the pose may slide along that wall (0.54 m at
@@ -1759,15 +1799,6 @@ pub(crate) mod tests {
         assert_ne!(l.state(), LocalizationState::Lost);
         let (d, a) = err(l.estimate(), &t);
         assert!(d < 1.0 && a < 0.1, "off by {d} m {a} rad");
-        // Past the cabinet the scans fit the map again: the doubt goes and tracking resumes.
-        let mut odom = odom;
-        let back = (21..truth.len().min(120)).find(|&k| {
-            odom = odom.compose(&truth[k - 1].between(&truth[k]));
-            let scan = cast(&grid, &truth[k], 90, 85f64.to_radians(), 4.0);
-            let o = l.push_scan(3.0 + 0.1 * (scans + k) as f64, odom, &scan);
-            o.estimate.state == LocalizationState::Tracking
-        });
-        assert!(back.is_some(), "{:?}", l.estimate());
     }
 
     #[test]
