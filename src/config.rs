@@ -247,6 +247,8 @@ pub struct Config {
     pub recorder: crate::app::recorder::RecorderParams,
     /// The live Foxglove WebSocket stream (`run --foxglove ADDR`; off unless asked for).
     pub foxglove: crate::app::foxglove_ws::FoxgloveParams,
+    /// The privileged expert that teaches MORP-IL in the simulator (`dpoom train`).
+    pub expert: crate::app::train::expert::ExpertConfig,
 }
 
 impl Config {
@@ -269,6 +271,7 @@ impl Config {
         self.orca_robot.validate()?;
         self.recorder.validate()?;
         self.foxglove.validate()?;
+        self.expert.validate()?;
         Ok(())
     }
 
@@ -313,5 +316,40 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("robot.max_linear_mps") && e.contains("-1"), "{e}");
+        let e = Config::from_toml_str("[expert]\nstep_s = 5.0\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("expert.step_s") && e.contains('5'), "{e}");
+    }
+
+    #[test]
+    fn the_experts_config_gives_its_defaults_and_the_views_inflation() {
+        use crate::app::train::expert::{ExpertParams, ExpertView};
+        let c = Config::default();
+        let d = ExpertParams::default();
+        let truth = c.expert.params(ExpertView::Truth, &c.camera);
+        assert_eq!(
+            (
+                truth.horizon_s,
+                truth.static_margin_m,
+                truth.field_inflation_extra_m,
+                truth.angular_steps
+            ),
+            (
+                d.horizon_s,
+                d.static_margin_m,
+                d.field_inflation_extra_m,
+                d.angular_steps
+            )
+        );
+        assert_eq!(truth.view_hfov_rad, c.camera.hfov_deg.to_radians());
+        let observed = c.expert.params(ExpertView::Observed, &c.camera);
+        assert_eq!(
+            observed.field_inflation_extra_m,
+            c.expert.observed_field_inflation_extra_m
+        );
+        assert_ne!(observed.field_inflation_extra_m, truth.field_inflation_extra_m);
+        let c = Config::from_toml_str("[expert]\nhorizon_s = 3.0\n", "x.toml").unwrap();
+        assert_eq!(c.expert.params(ExpertView::Truth, &c.camera).horizon_s, 3.0);
     }
 }

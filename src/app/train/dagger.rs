@@ -26,7 +26,7 @@ use crate::nav::policy::rb::MorpRb;
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
 use super::demos::{NativeDemoWriter, NativeRow};
-use super::expert::{ExpertParams, ExpertView, PrivilegedExpert};
+use super::expert::{ExpertView, PrivilegedExpert};
 
 /// Who labels the states a rollout visits.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -230,7 +230,7 @@ pub fn rollout(
         ep.scenario.start,
         ep.goal.position(),
         &cfg.robot,
-        ExpertParams::with_view(labels.view, &cfg.camera),
+        cfg.expert.params(labels.view, &cfg.camera),
     );
     let mut ctl = RolloutController {
         stack,

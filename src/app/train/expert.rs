@@ -23,8 +23,9 @@
 //! shrinks. Its labels are then (nearly) a function of what the student could know.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
-use crate::config::RobotConfig;
+use crate::config::{check_count, check_positive, check_range, ConfigError, RobotConfig};
 use crate::hw::sim::collide::{clearance_m, clearance_to_people_m, Footprint};
 use crate::hw::sim::simulator::Simulator;
 use crate::hw::sim::world::{Cylinder, World};
@@ -60,29 +61,23 @@ pub struct ExpertParams {
     pub view: ExpertView,
     /// Observed view: the camera's horizontal field of view, radians.
     pub view_hfov_rad: f64,
-    /// Observed view: how far the camera counts as seeing, meters (the lanes' clip range).
-    pub view_range_m: f64,
     /// Observed view: the camera's optical centre ahead of the base origin, meters.
     pub view_forward_m: f64,
-    /// Observed view: how long a person out of view is still known, seconds (MORP's memory).
+    /// The cost field blocks cells nearer than the robot's half-diagonal plus this, meters
+    /// (the view's inflation of [`ExpertConfig`]).
+    pub field_inflation_extra_m: f64,
+    // The rest as in [`ExpertConfig`].
+    pub view_range_m: f64,
     pub view_memory_s: f64,
-    /// Observed view: how long a static obstacle out of view is still known, seconds (MORP's
-    /// memory). 120 s (a map of everything seen) did no better: 0.70 on paper-static seed 2 in
-    /// one run against 0.77-0.87 (timeouts in worlds 1 and 4, people in 5).
     pub static_memory_s: f64,
     pub horizon_s: f64,
     pub step_s: f64,
-    /// A candidate touching anything before this time is refused, seconds.
     pub hard_horizon_s: f64,
-    /// Clearance below which a penalty grows, meters (people, statics).
     pub people_margin_m: f64,
     pub static_margin_m: f64,
     pub grid_resolution_m: f64,
-    /// The cost field blocks cells nearer than the robot's half-diagonal plus this, meters.
-    pub field_inflation_extra_m: f64,
     pub linear_steps: usize,
     pub angular_steps: usize,
-    /// The expert's top turn rate (below the robot's, for smooth labels), rad/s.
     pub max_angular_radps: f64,
 }
 
@@ -99,8 +94,6 @@ impl Default for ExpertParams {
             step_s: 0.2,
             hard_horizon_s: 1.6,
             people_margin_m: 0.45,
-            // Wide on purpose: the student imitates with some error and loses sight of a box
-            // beside it, so a teacher that shaves corners teaches it to clip them.
             static_margin_m: 0.35,
             grid_resolution_m: 0.1,
             field_inflation_extra_m: 0.08,
@@ -112,22 +105,123 @@ impl Default for ExpertParams {
 }
 
 impl ExpertParams {
-    /// The defaults with the given view and the camera of `cfg` (field of view, mount).
-    /// The observed view also keeps the cost field out of gaps narrower than about 0.9 m: its
-    /// field changes as obstacles come into view and are forgotten, and with the truth's
-    /// inflation it led the expert into gaps its clearance margin then made it stop in front of
-    /// (paper-static seed 2, worlds 4, 5, 7, 8: timeouts, 0.60 success).
+    /// The configuration's defaults with the given view and camera.
     pub fn with_view(view: ExpertView, camera: &crate::config::CameraConfig) -> Self {
-        let d = Self::default();
+        ExpertConfig::default().params(view, camera)
+    }
+}
+
+/// The expert's settings in the configuration (`[expert]`); the view comes from the command
+/// line (`--expert-view`) and the field of view and mount from `[camera]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExpertConfig {
+    /// Observed view: how far the camera counts as seeing, meters (the lanes' clip range).
+    pub view_range_m: f64,
+    /// Observed view: how long a person out of view is still known, seconds (MORP's memory).
+    pub view_memory_s: f64,
+    /// Observed view: how long a static obstacle out of view is still known, seconds. 120 s
+    /// (a map of everything seen) did no better: 0.70 on paper-static seed 2 in one run
+    /// against 0.77-0.87 (timeouts in worlds 1 and 4, people in 5).
+    pub static_memory_s: f64,
+    /// How long each candidate command is rolled out, seconds.
+    pub horizon_s: f64,
+    /// The rollout's time step, seconds.
+    pub step_s: f64,
+    /// A candidate touching anything before this time is refused, seconds.
+    pub hard_horizon_s: f64,
+    /// Clearance to people below which a penalty grows, meters.
+    pub people_margin_m: f64,
+    /// Clearance to static obstacles below which a penalty grows, meters. Wide on purpose:
+    /// the student imitates with some error and loses sight of a box beside it, so a teacher
+    /// that shaves corners teaches it to clip them.
+    pub static_margin_m: f64,
+    /// The cost-to-go field's cell, meters.
+    pub grid_resolution_m: f64,
+    /// Truth view: the cost field blocks cells nearer than the robot's half-diagonal plus
+    /// this, meters.
+    pub field_inflation_extra_m: f64,
+    /// Observed view: the same, wider, which keeps the field out of gaps narrower than about
+    /// 0.9 m. Its field changes as obstacles come into view and are forgotten, and with the
+    /// truth's inflation it led the expert into gaps its clearance margin then made it stop in
+    /// front of (paper-static seed 2, worlds 4, 5, 7, 8: timeouts, 0.60 success).
+    pub observed_field_inflation_extra_m: f64,
+    /// Candidate speeds from 0 to the robot's top speed.
+    pub linear_steps: usize,
+    /// Candidate turn rates across +-`max_angular_radps`.
+    pub angular_steps: usize,
+    /// The expert's top turn rate (below the robot's, for smooth labels), rad/s.
+    pub max_angular_radps: f64,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        let d = ExpertParams::default();
         Self {
+            view_range_m: d.view_range_m,
+            view_memory_s: d.view_memory_s,
+            static_memory_s: d.static_memory_s,
+            horizon_s: d.horizon_s,
+            step_s: d.step_s,
+            hard_horizon_s: d.hard_horizon_s,
+            people_margin_m: d.people_margin_m,
+            static_margin_m: d.static_margin_m,
+            grid_resolution_m: d.grid_resolution_m,
+            field_inflation_extra_m: d.field_inflation_extra_m,
+            observed_field_inflation_extra_m: 0.25,
+            linear_steps: d.linear_steps,
+            angular_steps: d.angular_steps,
+            max_angular_radps: d.max_angular_radps,
+        }
+    }
+}
+
+impl ExpertConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_positive("expert.view_range_m", self.view_range_m)?;
+        check_range("expert.view_memory_s", self.view_memory_s, 0.0, 3600.0)?;
+        check_range("expert.static_memory_s", self.static_memory_s, 0.0, 3600.0)?;
+        check_range("expert.horizon_s", self.horizon_s, 0.05, 30.0)?;
+        check_range("expert.step_s", self.step_s, 0.01, self.horizon_s)?;
+        check_range("expert.hard_horizon_s", self.hard_horizon_s, 0.0, self.horizon_s)?;
+        check_range("expert.people_margin_m", self.people_margin_m, 0.0, 5.0)?;
+        check_range("expert.static_margin_m", self.static_margin_m, 0.0, 5.0)?;
+        check_range("expert.grid_resolution_m", self.grid_resolution_m, 0.01, 1.0)?;
+        check_range("expert.field_inflation_extra_m", self.field_inflation_extra_m, 0.0, 2.0)?;
+        check_range(
+            "expert.observed_field_inflation_extra_m",
+            self.observed_field_inflation_extra_m,
+            0.0,
+            2.0,
+        )?;
+        check_count("expert.linear_steps", self.linear_steps, 2, 100)?;
+        check_count("expert.angular_steps", self.angular_steps, 3, 200)?;
+        check_positive("expert.max_angular_radps", self.max_angular_radps)?;
+        Ok(())
+    }
+
+    /// The expert's parameters for `view` with `camera`'s field of view and mount.
+    pub fn params(&self, view: ExpertView, camera: &crate::config::CameraConfig) -> ExpertParams {
+        ExpertParams {
             view,
             view_hfov_rad: camera.hfov_deg.to_radians(),
+            view_range_m: self.view_range_m,
             view_forward_m: camera.mount_forward_m,
+            view_memory_s: self.view_memory_s,
+            static_memory_s: self.static_memory_s,
+            horizon_s: self.horizon_s,
+            step_s: self.step_s,
+            hard_horizon_s: self.hard_horizon_s,
+            people_margin_m: self.people_margin_m,
+            static_margin_m: self.static_margin_m,
+            grid_resolution_m: self.grid_resolution_m,
             field_inflation_extra_m: match view {
-                ExpertView::Truth => d.field_inflation_extra_m,
-                ExpertView::Observed => 0.25,
+                ExpertView::Truth => self.field_inflation_extra_m,
+                ExpertView::Observed => self.observed_field_inflation_extra_m,
             },
-            ..d
+            linear_steps: self.linear_steps,
+            angular_steps: self.angular_steps,
+            max_angular_radps: self.max_angular_radps,
         }
     }
 }
