@@ -26,7 +26,9 @@ use tokio::sync::{mpsc, watch};
 
 use crate::app::autonomy::Autonomy;
 use crate::app::backend::{BackendOutputs, SensorMsg, Shared, StampedCommand, COMMAND_TIMEOUT_S};
+use crate::app::console::PoseSource;
 use crate::app::run::RunArgs;
+use crate::app::slam_task::SlamStart;
 use crate::app::telemetry::{Blocker, Command};
 use crate::config::Config;
 use crate::hw::{Battery, Clock, DepthCamera, DriveBase, HwError, Imu, VelocityCommand};
@@ -294,8 +296,14 @@ pub struct RobotRunSummary {
     pub decisions: u64,
     /// Path length from wheel+gyro odometry, meters.
     pub distance_m: f64,
-    /// Odometry pose at the end (`odom` frame, start at the origin).
+    /// The navigation pose at the end: SLAM's, carried forward by odometry (`map` frame;
+    /// mapping starts at the origin).
     pub final_pose: Pose2,
+    /// SLAM's mode at the end, its localization state (`None` while mapping) and the frames
+    /// it took (it skips frames while busy).
+    pub slam_mode: crate::app::telemetry::SlamMode,
+    pub localization: Option<crate::nav::localize::LocalizationState>,
+    pub slam_frames: u64,
     pub goal: Option<[f64; 2]>,
     pub goal_reached: bool,
     pub battery_v: Option<f64>,
@@ -312,19 +320,20 @@ pub struct RobotRunSummary {
 pub struct HeadlessRun {
     /// How the camera is named in the summary (`live`, or the recording's path).
     pub camera_label: String,
-    /// Goal in the odometry frame (where the robot started), if any.
+    /// Goal in the map frame (mapping: where the robot started), if any.
     pub goal: Option<Pose2>,
+    /// SLAM: mapping from scratch, or localization in a saved map.
+    pub slam: SlamStart,
     /// Longest run, seconds of wall time.
     pub duration_s: f64,
     pub params: RobotBackendParams,
 }
 
-/// Runs the robot headless for `duration_s` (less if the goal is reached, the drive faults or
-/// `shared.shutdown` is set): the backend on its own thread, and on this one wheel+gyro odometry
-/// and [`Autonomy`] on every new depth frame, whose command goes to the backend.
-///
-/// The navigation pose is odometry alone (SLAM in this loop is not wired yet), so goals are
-/// relative to where the robot starts.
+/// Runs the robot headless for `duration_s` (less if the goal is reached, the drive faults,
+/// SLAM fails or `shared.shutdown` is set): the backend on its own thread, SLAM on another (the
+/// console's SLAM task, taking a frame whenever it is idle), and on this one [`Autonomy`] on
+/// every new depth frame, on SLAM's pose carried forward by wheel+gyro odometry as in the
+/// console; goals wait while localization is lost. The command goes to the backend.
 pub fn drive_headless<D, C>(
     drive: D,
     camera: C,
@@ -340,6 +349,18 @@ where
     let (goal, duration_s, params) = (run.goal, run.duration_s, run.params);
     let mut autonomy = Autonomy::new(cfg).context("building the control stack")?;
     let mut odom = WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone());
+    let (slam_log_tx, mut slam_log) = mpsc::channel(256);
+    let (mut slam, worker, mut slam_rx) =
+        crate::app::slam_task::start(cfg, &run.slam, None, Some(slam_log_tx)).context("starting SLAM")?;
+    let slam_thread = std::thread::Builder::new()
+        .name("dpoom-slam".into())
+        .spawn(move || worker.run())?;
+    let mut pose = PoseSource::new(cfg, run.slam.initial_pose(), slam_rx.borrow_and_update().clone());
+    if let Some(p) = pose.on_slam(slam_rx.borrow().clone()) {
+        autonomy
+            .refresh_planning_map(p)
+            .context("starting the planner thread")?;
+    }
     if let Some(g) = goal {
         autonomy.handle(&Command::SetGoal(g), clock.now_s());
     }
@@ -379,23 +400,44 @@ where
             ended_by = Some("shutdown requested".to_string());
             break;
         }
+        if slam_thread.is_finished() {
+            // A fault in any task stops the robot (the reason comes from the join below).
+            break;
+        }
+        while let Ok(line) = slam_log.try_recv() {
+            eprintln!("dpoom: {:.3} s {:?}: {}", line.stamp_s, line.level, line.text);
+        }
         while let Ok(m) = sensor_rx.try_recv() {
-            match m {
-                SensorMsg::Imu(s) => odom.push_imu(&s),
+            pose.on_sensor(&m);
+            match &m {
+                SensorMsg::Imu(s) => odom.push_imu(s),
                 SensorMsg::Wheels(w) => {
                     // A rejected sample (out of order, impossible jump) is skipped: odometry
                     // goes on from the next one.
-                    if let Ok(p) = odom.push_wheels(&w) {
+                    if let Ok(p) = odom.push_wheels(w) {
                         distance_m += p.distance_to(&last_pose);
                         last_pose = p;
                     }
                 }
             }
+            slam.send(crate::app::slam_task::SlamInput::Sensor(m));
+        }
+        if slam_rx.has_changed().unwrap_or(false) {
+            let snap = slam_rx.borrow_and_update().clone();
+            if let Some(p) = pose.on_slam(snap) {
+                autonomy
+                    .refresh_planning_map(p)
+                    .context("starting the planner thread")?;
+            }
         }
         if frame_rx.has_changed().unwrap_or(false) {
             let frame = frame_rx.borrow_and_update().clone();
             if let Some(frame) = frame {
-                let d = autonomy.decide_frame(&frame, odom.pose(), last_cmd, frame.stamp_s);
+                if !slam.offer_frame(&frame) {
+                    break;
+                }
+                autonomy.set_localized(pose.slam.localized());
+                let d = autonomy.decide_frame(&frame, pose.pose(), last_cmd, frame.stamp_s);
                 decisions += 1;
                 last_cmd = d.cmd;
                 let _ = cmd_tx.send(StampedCommand {
@@ -419,9 +461,18 @@ where
         .join()
         .map_err(|_| anyhow::anyhow!("the robot backend panicked (the drive's drop stopped the wheels)"))?;
     let st = status_rx.borrow().clone();
+    // The link's end stops the SLAM thread; its error, if it failed, is the reason the run ended.
+    drop(slam);
+    let slam_end = slam_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the SLAM thread panicked"))?;
+    if let Err(e) = &slam_end {
+        ended_by = Some(format!("SLAM failed: {e:#}; robot stopped"));
+    }
     if let Err(e) = &joined {
         ended_by = Some(format!("{e:#}"));
     }
+    let snap = slam_rx.borrow().clone();
     Ok(RobotRunSummary {
         backend: "robot".into(),
         camera: run.camera_label.clone(),
@@ -429,7 +480,10 @@ where
         frames: shared.frames.load(Ordering::Relaxed),
         decisions,
         distance_m,
-        final_pose: odom.pose(),
+        final_pose: pose.pose(),
+        slam_mode: snap.mode,
+        localization: snap.localization,
+        slam_frames: snap.frames,
         goal: goal.map(|g| [g.x_m, g.y_m]),
         goal_reached,
         battery_v: shared.battery_v(),
@@ -579,6 +633,8 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
     let run = HeadlessRun {
         camera_label: label,
         goal,
+        // As in the console: `--map FILE` localizes, otherwise SLAM maps from scratch.
+        slam: crate::app::console::slam_start(args, None)?,
         duration_s: args.duration_s,
         params: RobotBackendParams::default(),
     };
@@ -592,6 +648,19 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
             out,
             "robot ({} camera): {:.1} s, {} frames, {} decisions, {:.2} m by odometry",
             summary.camera, summary.wall_s, summary.frames, summary.decisions, summary.distance_m
+        )?;
+        let slam_state = match summary.localization {
+            Some(state) => format!("localization {state}"),
+            None => "mapping".to_string(),
+        };
+        let p = summary.final_pose;
+        writeln!(
+            out,
+            "SLAM: {slam_state}, {} frames; pose at the end ({:.2}, {:.2}) m, {:.0} deg",
+            summary.slam_frames,
+            p.x_m,
+            p.y_m,
+            p.yaw_rad.to_degrees()
         )?;
         writeln!(
             out,
@@ -969,6 +1038,7 @@ mod tests {
         let run = HeadlessRun {
             camera_label: "fake".into(),
             goal: None,
+            slam: SlamStart::Mapping { from: Pose2::IDENTITY },
             duration_s: 0.4,
             params,
         };
@@ -986,6 +1056,12 @@ mod tests {
         assert!(s.ended_by.is_none() && !s.goal_reached, "{s:?}");
         assert!(s.battery_v.is_some_and(|v| (v - 12.0).abs() < 0.05), "{s:?}");
         assert!(s.wall_s >= 0.4 && s.status.cycles > 10, "{s:?}");
+        // SLAM ran beside it, mapping from where the robot started.
+        assert!(s.slam_frames >= 1 && s.slam_frames <= s.frames, "{s:?}");
+        assert_eq!(
+            (s.slam_mode, s.localization),
+            (crate::app::telemetry::SlamMode::Mapping, None)
+        );
         let b = bus.lock().unwrap();
         for id in [1, 2] {
             assert_eq!(b.motor(id).unwrap().goal_velocity(), 0);

@@ -471,17 +471,17 @@ fn stop_recording(w: &Wiring, sinks: &mut Sinks, now_s: f64, why: Option<String>
 
 /// The navigation pose: SLAM's answers carried forward by wheel+gyro odometry, and the map
 /// SLAM publishes with the planning map built from it.
-struct PoseSource {
+pub(crate) struct PoseSource {
     odom: WheelOdometry,
     extrapolator: PoseExtrapolator,
     /// The newest SLAM answer taken.
-    slam: Arc<SlamSnapshot>,
+    pub(crate) slam: Arc<SlamSnapshot>,
     map_version: u64,
     slam_rate: RateMeter,
 }
 
 impl PoseSource {
-    fn new(cfg: &Config, initial: Pose2, first: Arc<SlamSnapshot>) -> Self {
+    pub(crate) fn new(cfg: &Config, initial: Pose2, first: Arc<SlamSnapshot>) -> Self {
         Self {
             odom: WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone()),
             extrapolator: PoseExtrapolator::new(initial),
@@ -491,7 +491,7 @@ impl PoseSource {
         }
     }
 
-    fn on_sensor(&mut self, msg: &SensorMsg) {
+    pub(crate) fn on_sensor(&mut self, msg: &SensorMsg) {
         match msg {
             SensorMsg::Imu(s) => self.odom.push_imu(s),
             SensorMsg::Wheels(w) => {
@@ -504,7 +504,7 @@ impl PoseSource {
     }
 
     /// Takes SLAM's newest answer; returns the new planning map when the map changed.
-    fn on_slam(&mut self, snap: Arc<SlamSnapshot>) -> Option<Arc<PlanningMap>> {
+    pub(crate) fn on_slam(&mut self, snap: Arc<SlamSnapshot>) -> Option<Arc<PlanningMap>> {
         if snap.frames != self.slam.frames {
             if let Some(t) = snap.stamp_s {
                 self.slam_rate.tick(t);
@@ -526,7 +526,7 @@ impl PoseSource {
         replanned
     }
 
-    fn pose(&self) -> Pose2 {
+    pub(crate) fn pose(&self) -> Pose2 {
         self.extrapolator.map_from_base()
     }
 }

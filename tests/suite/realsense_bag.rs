@@ -258,6 +258,9 @@ fn the_headless_robot_loop_runs_on_the_recording_and_stops_the_wheels_when_it_en
     let run = HeadlessRun {
         camera_label: path.display().to_string(),
         goal: None,
+        slam: dpoom::app::slam_task::SlamStart::Mapping {
+            from: dpoom::nav::geom::Pose2::IDENTITY,
+        },
         // Past the end of the 1 s recording: the camera is lost, then reopened.
         duration_s: 1.6,
         params: RobotBackendParams::default(),
