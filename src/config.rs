@@ -326,30 +326,17 @@ mod tests {
     fn the_experts_config_gives_its_defaults_and_the_views_inflation() {
         use crate::app::train::expert::{ExpertParams, ExpertView};
         let c = Config::default();
-        let d = ExpertParams::default();
         let truth = c.expert.params(ExpertView::Truth, &c.camera);
-        assert_eq!(
-            (
-                truth.horizon_s,
-                truth.static_margin_m,
-                truth.field_inflation_extra_m,
-                truth.angular_steps
-            ),
-            (
-                d.horizon_s,
-                d.static_margin_m,
-                d.field_inflation_extra_m,
-                d.angular_steps
-            )
-        );
+        assert_eq!(truth.tuning, ExpertParams::default().tuning);
+        assert_eq!(truth.field_inflation_extra_m(), c.expert.field_inflation_extra_m);
         assert_eq!(truth.view_hfov_rad, c.camera.hfov_deg.to_radians());
         let observed = c.expert.params(ExpertView::Observed, &c.camera);
         assert_eq!(
-            observed.field_inflation_extra_m,
+            observed.field_inflation_extra_m(),
             c.expert.observed_field_inflation_extra_m
         );
-        assert_ne!(observed.field_inflation_extra_m, truth.field_inflation_extra_m);
+        assert_ne!(observed.field_inflation_extra_m(), truth.field_inflation_extra_m());
         let c = Config::from_toml_str("[expert]\nhorizon_s = 3.0\n", "x.toml").unwrap();
-        assert_eq!(c.expert.params(ExpertView::Truth, &c.camera).horizon_s, 3.0);
+        assert_eq!(c.expert.params(ExpertView::Truth, &c.camera).tuning.horizon_s, 3.0);
     }
 }

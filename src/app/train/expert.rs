@@ -55,7 +55,7 @@ impl ExpertView {
     }
 }
 
-/// Tuning of the expert.
+/// What the expert runs with: the configuration's tuning, the view and the camera's geometry.
 #[derive(Debug, Clone)]
 pub struct ExpertParams {
     pub view: ExpertView,
@@ -63,44 +63,12 @@ pub struct ExpertParams {
     pub view_hfov_rad: f64,
     /// Observed view: the camera's optical centre ahead of the base origin, meters.
     pub view_forward_m: f64,
-    /// The cost field blocks cells nearer than the robot's half-diagonal plus this, meters
-    /// (the view's inflation of [`ExpertConfig`]).
-    pub field_inflation_extra_m: f64,
-    // The rest as in [`ExpertConfig`].
-    pub view_range_m: f64,
-    pub view_memory_s: f64,
-    pub static_memory_s: f64,
-    pub horizon_s: f64,
-    pub step_s: f64,
-    pub hard_horizon_s: f64,
-    pub people_margin_m: f64,
-    pub static_margin_m: f64,
-    pub grid_resolution_m: f64,
-    pub linear_steps: usize,
-    pub angular_steps: usize,
-    pub max_angular_radps: f64,
+    pub tuning: ExpertConfig,
 }
 
 impl Default for ExpertParams {
     fn default() -> Self {
-        Self {
-            view: ExpertView::Truth,
-            view_hfov_rad: 85.2f64.to_radians(),
-            view_range_m: 4.0,
-            view_forward_m: 0.0,
-            view_memory_s: 5.0,
-            static_memory_s: 5.0,
-            horizon_s: 2.4,
-            step_s: 0.2,
-            hard_horizon_s: 1.6,
-            people_margin_m: 0.45,
-            static_margin_m: 0.35,
-            grid_resolution_m: 0.1,
-            field_inflation_extra_m: 0.08,
-            linear_steps: 6,
-            angular_steps: 15,
-            max_angular_radps: 1.2,
-        }
+        ExpertConfig::default().params(ExpertView::Truth, &crate::config::CameraConfig::default())
     }
 }
 
@@ -108,6 +76,15 @@ impl ExpertParams {
     /// The configuration's defaults with the given view and camera.
     pub fn with_view(view: ExpertView, camera: &crate::config::CameraConfig) -> Self {
         ExpertConfig::default().params(view, camera)
+    }
+
+    /// The cost field blocks cells nearer than the robot's half-diagonal plus this, meters
+    /// (the view's inflation).
+    pub fn field_inflation_extra_m(&self) -> f64 {
+        match self.view {
+            ExpertView::Truth => self.tuning.field_inflation_extra_m,
+            ExpertView::Observed => self.tuning.observed_field_inflation_extra_m,
+        }
     }
 }
 
@@ -156,22 +133,21 @@ pub struct ExpertConfig {
 
 impl Default for ExpertConfig {
     fn default() -> Self {
-        let d = ExpertParams::default();
         Self {
-            view_range_m: d.view_range_m,
-            view_memory_s: d.view_memory_s,
-            static_memory_s: d.static_memory_s,
-            horizon_s: d.horizon_s,
-            step_s: d.step_s,
-            hard_horizon_s: d.hard_horizon_s,
-            people_margin_m: d.people_margin_m,
-            static_margin_m: d.static_margin_m,
-            grid_resolution_m: d.grid_resolution_m,
-            field_inflation_extra_m: d.field_inflation_extra_m,
+            view_range_m: 4.0,
+            view_memory_s: 5.0,
+            static_memory_s: 5.0,
+            horizon_s: 2.4,
+            step_s: 0.2,
+            hard_horizon_s: 1.6,
+            people_margin_m: 0.45,
+            static_margin_m: 0.35,
+            grid_resolution_m: 0.1,
+            field_inflation_extra_m: 0.08,
             observed_field_inflation_extra_m: 0.25,
-            linear_steps: d.linear_steps,
-            angular_steps: d.angular_steps,
-            max_angular_radps: d.max_angular_radps,
+            linear_steps: 6,
+            angular_steps: 15,
+            max_angular_radps: 1.2,
         }
     }
 }
@@ -205,23 +181,8 @@ impl ExpertConfig {
         ExpertParams {
             view,
             view_hfov_rad: camera.hfov_deg.to_radians(),
-            view_range_m: self.view_range_m,
             view_forward_m: camera.mount_forward_m,
-            view_memory_s: self.view_memory_s,
-            static_memory_s: self.static_memory_s,
-            horizon_s: self.horizon_s,
-            step_s: self.step_s,
-            hard_horizon_s: self.hard_horizon_s,
-            people_margin_m: self.people_margin_m,
-            static_margin_m: self.static_margin_m,
-            grid_resolution_m: self.grid_resolution_m,
-            field_inflation_extra_m: match view {
-                ExpertView::Truth => self.field_inflation_extra_m,
-                ExpertView::Observed => self.observed_field_inflation_extra_m,
-            },
-            linear_steps: self.linear_steps,
-            angular_steps: self.angular_steps,
-            max_angular_radps: self.max_angular_radps,
+            tuning: self.clone(),
         }
     }
 }
@@ -397,8 +358,8 @@ impl PrivilegedExpert {
             start.position(),
             goal,
             robot,
-            e.params.grid_resolution_m,
-            e.params.field_inflation_extra_m,
+            e.params.tuning.grid_resolution_m,
+            e.params.field_inflation_extra_m(),
         );
         e
     }
@@ -442,7 +403,7 @@ impl PrivilegedExpert {
         let known: Vec<bool> = self
             .static_seen_s
             .iter()
-            .map(|&s| recent(s, self.params.static_memory_s))
+            .map(|&s| recent(s, self.params.tuning.static_memory_s))
             .collect();
         if known != self.known_statics {
             self.world.boxes = (0..n_boxes)
@@ -458,8 +419,8 @@ impl PrivilegedExpert {
                 self.start,
                 self.goal,
                 &self.robot,
-                self.params.grid_resolution_m,
-                self.params.field_inflation_extra_m,
+                self.params.tuning.grid_resolution_m,
+                self.params.field_inflation_extra_m(),
             );
             self.known_statics = known;
         }
@@ -469,7 +430,7 @@ impl PrivilegedExpert {
             if self.cylinder_in_view(p) {
                 self.people_seen_s[i] = Some(now_s);
             }
-            if recent(self.people_seen_s[i], self.params.view_memory_s) {
+            if recent(self.people_seen_s[i], self.params.tuning.view_memory_s) {
                 self.people.push(*p);
                 self.people_velocity
                     .push(velocities.get(i).copied().unwrap_or_else(Vector2::zeros));
@@ -481,7 +442,7 @@ impl PrivilegedExpert {
     fn point_in_view(&self, p: Point2<f64>) -> bool {
         let q = self.pose.inverse().transform_point(p);
         let (x, y) = (q.x - self.params.view_forward_m, q.y);
-        x > 0.0 && x.hypot(y) <= self.params.view_range_m && y.atan2(x).abs() <= self.params.view_hfov_rad / 2.0
+        x > 0.0 && x.hypot(y) <= self.params.tuning.view_range_m && y.atan2(x).abs() <= self.params.view_hfov_rad / 2.0
     }
 
     /// Some of the box's outline (corners, edge midpoints) is in view.
@@ -531,7 +492,7 @@ impl PrivilegedExpert {
 
     /// The expert's command for the observed state.
     pub fn label(&self) -> VelocityCommand {
-        let p = &self.params;
+        let p = &self.params.tuning;
         let max_v = self.robot.max_linear_mps;
         let max_w = p.max_angular_radps.min(self.robot.max_angular_radps);
         let steps = (p.horizon_s / p.step_s).round().max(1.0) as usize;

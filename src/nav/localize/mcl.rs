@@ -1727,12 +1727,9 @@ pub(crate) mod tests {
         world
     }
 
-    #[test]
-    fn a_declined_lost_check_reports_doubtful_until_the_scan_fits_again() {
-        // Tracking, standing still; the cabinet appears (moved in front of the robot). The
-        // robot does not move, so the filter's cloud stays tight, but the scan fits the map
-        // poorly and no other pose clearly better: the pose is kept, and reported `Doubtful`,
-        // not `Tracking`, until the scan fits the map again.
+    /// The room map, the route's pose 20, the world with the cabinet in front of it, and a
+    /// localizer that tracked the route up to that pose on the map (the cabinet not yet seen).
+    fn tracking_before_a_cabinet() -> (OccupancyGrid, Pose2, OccupancyGrid, Localizer) {
         let grid = room_map();
         let truth = route();
         let t = truth[20];
@@ -1740,6 +1737,16 @@ pub(crate) mod tests {
         let mut l = localizer(&grid, params(), 4);
         l.set_pose(truth[0], 0.05, 0.03).unwrap();
         drive(&mut l, &grid, &truth[..21], 4);
+        (grid, t, world, l)
+    }
+
+    #[test]
+    fn a_declined_lost_check_reports_doubtful_until_the_scan_fits_again() {
+        // Tracking, standing still; the cabinet appears (moved in front of the robot). The
+        // robot does not move, so the filter's cloud stays tight, but the scan fits the map
+        // poorly and no other pose clearly better: the pose is kept, and reported `Doubtful`,
+        // not `Tracking`, until the scan fits the map again.
+        let (grid, t, world, mut l) = tracking_before_a_cabinet();
         let odom = l.odom_pose();
         let clean = cast(&grid, &t, 90, 85f64.to_radians(), 4.0);
         let mut stamp_s = 3.0;
@@ -1775,13 +1782,7 @@ pub(crate) mod tests {
         // the true pose (43% of its hits are on the map's walls). Lost detection used to restart global localization after `lost_after_scans`
         // such scans (and in the Fetch office the restarted filter then tracked a look-alike
         // 10-37 m off); no other pose fits the scan clearly better, so the pose is kept.
-        let grid = room_map();
-        let truth = route();
-        let t = truth[20];
-        let world = with_cabinet(&grid, &t);
-        let mut l = localizer(&grid, params(), 4);
-        l.set_pose(truth[0], 0.05, 0.03).unwrap();
-        drive(&mut l, &grid, &truth[..21], 4);
+        let (_, t, world, mut l) = tracking_before_a_cabinet();
         assert_eq!(l.state(), LocalizationState::Tracking);
         let scan = cast(&world, &t, 90, 85f64.to_radians(), 4.0);
         let odom = l.odom_pose();
