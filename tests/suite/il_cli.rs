@@ -148,3 +148,26 @@ fn the_shipped_native_model_drives_a_benchmark_episode() {
     assert_eq!(v["episodes"], 1);
     assert!(v["success_rate"].as_f64().unwrap() >= 1.0, "{v}");
 }
+
+/// The shipped model among the paper's static boxes, seed 1, no compute delay: 0.80 when it
+/// was committed (session 11; the session-10 model scored 0.67-0.70), with a margin of two
+/// episodes for floating-point differences between CPUs.
+#[test]
+fn the_shipped_native_model_passes_most_of_paper_static() {
+    let out = ok(&dpoom(&[
+        "bench",
+        "nav",
+        "--policy",
+        "il",
+        "--suite",
+        "paper-static",
+        "--seed",
+        "1",
+        "--platform-factor",
+        "0",
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["episodes"], 30);
+    assert!(v["success_rate"].as_f64().unwrap() >= 0.73, "{v}");
+}

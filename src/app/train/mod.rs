@@ -5,14 +5,15 @@
 //! - [`expert`]: the privileged expert that labels states in the simulator.
 //! - [`dagger`]: labelled rollouts (expert alone, or student + expert).
 //!
-//! A typical run, which is how `models/morp-il-native.safetensors` was made (session 10,
-//! native-memory layout): `dpoom train --expert-episodes 60 --dagger --iterations 6
+//! A typical run, which is how `models/morp-il-native.safetensors` was made (session 11,
+//! native-memory layout): `dpoom train --expert-episodes 60 --dagger --iterations 10
 //! --episodes-per-iteration 30 --beta 0.2 --dagger-epochs 15 --patience 8 --batch 128
-//! --rb-labels-near-m 1.0 --out models/morp-il-native.safetensors` generates expert
+//! --rb-labels-near-m 100 --jobs 1 --out models/morp-il-native.safetensors` generates
 //! demonstrations on training seeds of the paper suites (never the benchmark's seed), clones
-//! them, then runs DAgger: each iteration rolls the current policy out (the expert drives with
-//! probability beta), labels every visited state (MORP-RB labels those within 1.0 m of an
-//! obstacle), aggregates and
+//! them, then runs DAgger: each iteration rolls the current policy out (the teacher drives with
+//! probability beta), labels every visited state (with `--rb-labels-near-m 100` MORP-RB labels
+//! every state within 100 m of an obstacle, that is all of them, and drives the first stage),
+//! aggregates and
 //! retrains from the previous model. Loss curves go to `--curves DIR` as CSV and SVG.
 
 pub mod dagger;
