@@ -170,11 +170,11 @@ fn sarl_runs_on_the_dpoom_camera_and_in_crowdnav_depth() {
 
 /// The shipped models (`dpoom train-rl`, see the README) navigate CrowdNav's circle crossing
 /// with CrowdNav's holonomic robot and perfect perception: the first 50 test cases, against
-/// the rates measured when they were committed (CADRL 0.90, SARL 0.94 over these cases; a margin
-/// of three episodes for floating-point differences between CPUs).
+/// the rates measured when they were committed (CADRL 0.94, session 11, CrowdNav's full
+/// schedule; SARL 0.94; a margin of three episodes for floating-point differences between CPUs).
 #[test]
 fn shipped_models_navigate_crowdnav_circle_crossing() {
-    for (policy, min_success) in [("cadrl", 0.84), ("sarl", 0.88)] {
+    for (policy, min_success) in [("cadrl", 0.88), ("sarl", 0.88)] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("models/{policy}-crowdnav.safetensors"));
         let a = bench_args(policy, &path, "crowdnav-circle", 50);
         let (r, _) = run_suite(&Config::default(), &a).unwrap();
