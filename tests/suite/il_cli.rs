@@ -126,24 +126,19 @@ fn bad_models_and_demos_are_refused_with_the_file_named() {
     assert!(err.contains("broken.csv") && err.contains("13"), "{err}");
 }
 
-#[test]
-fn the_shipped_native_model_drives_a_benchmark_episode() {
+/// `dpoom bench nav --policy il` with the shipped model, no compute delay, `extra` flags; the
+/// JSON summary.
+fn bench_shipped_il(extra: &[&str]) -> serde_json::Value {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/morp-il-native.safetensors");
     assert!(model.is_file(), "the native model must ship in models/");
-    let out = ok(&dpoom(&[
-        "bench",
-        "nav",
-        "--policy",
-        "il",
-        "--suite",
-        "paper-dynamic",
-        "--episodes",
-        "1",
-        "--platform-factor",
-        "0",
-        "--json",
-    ]));
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mut args = vec!["bench", "nav", "--policy", "il", "--platform-factor", "0", "--json"];
+    args.extend_from_slice(extra);
+    serde_json::from_str(&ok(&dpoom(&args))).unwrap()
+}
+
+#[test]
+fn the_shipped_native_model_drives_a_benchmark_episode() {
+    let v = bench_shipped_il(&["--suite", "paper-dynamic", "--episodes", "1"]);
     assert_eq!(v["policy"], "il");
     assert_eq!(v["episodes"], 1);
     assert!(v["success_rate"].as_f64().unwrap() >= 1.0, "{v}");
@@ -154,20 +149,7 @@ fn the_shipped_native_model_drives_a_benchmark_episode() {
 /// episodes for floating-point differences between CPUs.
 #[test]
 fn the_shipped_native_model_passes_most_of_paper_static() {
-    let out = ok(&dpoom(&[
-        "bench",
-        "nav",
-        "--policy",
-        "il",
-        "--suite",
-        "paper-static",
-        "--seed",
-        "1",
-        "--platform-factor",
-        "0",
-        "--json",
-    ]));
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let v = bench_shipped_il(&["--suite", "paper-static", "--seed", "1"]);
     assert_eq!(v["episodes"], 30);
     assert!(v["success_rate"].as_f64().unwrap() >= 0.73, "{v}");
 }
