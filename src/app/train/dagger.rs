@@ -87,12 +87,7 @@ impl LocalPolicy for LabellingPolicy {
             // RB decides every step, so its memory and hysteresis follow the whole run.
             let rb_cmd = rb.decide(input);
             let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
-            let clearance_m = lanes_m
-                .iter()
-                .chain(sectors_m)
-                .copied()
-                .filter(|d| d.is_finite())
-                .fold(f64::INFINITY, f64::min);
+            let clearance_m = super::demos::nearest_finite_m(lanes_m.iter().chain(sectors_m).copied());
             if clearance_m < *near_m {
                 label = rb_cmd;
                 cell.rb_labels += 1;

@@ -101,12 +101,16 @@ impl Demo {
 
 /// The nearest of a native step's lane dead-ends and side sectors, in meters.
 pub fn step_clearance_m(step: &Step) -> f32 {
-    step.dead_ends
-        .iter()
-        .chain(&step.sectors)
-        .copied()
+    nearest_finite_m(step.dead_ends.iter().chain(&step.sectors).map(|&d| f64::from(d))) as f32
+}
+
+/// The nearest of `distances_m` that is finite (infinite when none is): a step's clearance,
+/// from its lane dead-ends (or the memory's lanes) and side sectors.
+pub fn nearest_finite_m(distances_m: impl IntoIterator<Item = f64>) -> f64 {
+    distances_m
+        .into_iter()
         .filter(|d| d.is_finite())
-        .fold(f32::INFINITY, f32::min)
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn cell<'a>(cells: &[&'a str], i: usize, path: &Path, line: usize) -> anyhow::Result<&'a str> {
