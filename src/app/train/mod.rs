@@ -314,10 +314,18 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let tmp = path.with_extension("safetensors.part");
+    let tmp = part_path(path);
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
     Ok(())
+}
+
+/// Where [`write_atomically`] writes before the rename: the whole name plus `.part`, so a
+/// model `X.safetensors` and its run's state `X.train-state` never share one.
+fn part_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".part");
+    PathBuf::from(name)
 }
 
 /// Loads a model file.
@@ -598,6 +606,18 @@ fn stage_json(name: &str, r: &FitReport, rollout_success: Option<f64>) -> serde_
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_model_and_its_run_state_are_written_through_different_part_files() {
+        let (model, state) = (Path::new("m/cadrl.safetensors"), Path::new("m/cadrl.train-state"));
+        assert_eq!(part_path(model), Path::new("m/cadrl.safetensors.part"));
+        assert_eq!(part_path(state), Path::new("m/cadrl.train-state.part"));
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("x.train-state");
+        write_atomically(&out, b"state").unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"state");
+        assert!(!part_path(&out).exists());
+    }
 
     fn sample(clearance_m: f32) -> Sample {
         Sample {
