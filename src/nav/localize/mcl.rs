@@ -1760,14 +1760,14 @@ pub(crate) mod tests {
         for k in 0..2 * params().lost_after_scans {
             let o = push(&mut l, &cabinet);
             assert!(!o.relocalization_started, "scan {k}: {o:?}");
-            let before = !checked;
+            let checked_before = checked;
             checked |= o.lost_check.is_some();
             let want = if checked {
                 LocalizationState::Doubtful
             } else {
                 LocalizationState::Tracking
             };
-            assert_eq!(o.estimate.state, want, "scan {k}, checked before: {}", !before);
+            assert_eq!(o.estimate.state, want, "scan {k}, checked before: {checked_before}");
         }
         assert!(checked);
         assert_eq!(l.state(), LocalizationState::Doubtful);
