@@ -33,7 +33,6 @@ use crate::app::telemetry::{Blocker, Command};
 use crate::config::Config;
 use crate::hw::{Battery, Clock, DepthCamera, DriveBase, HwError, Imu, VelocityCommand};
 use crate::nav::geom::Pose2;
-use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
 
 /// A monotonic clock that can be shared: every copy reads the same epoch, so the wheels, the
 /// camera and the control loop stamp on one time base.
@@ -348,7 +347,6 @@ where
 {
     let (goal, duration_s, params) = (run.goal, run.duration_s, run.params);
     let mut autonomy = Autonomy::new(cfg).context("building the control stack")?;
-    let mut odom = WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone());
     let (slam_log_tx, mut slam_log) = mpsc::channel(256);
     let (mut slam, worker, mut slam_rx) =
         crate::app::slam_task::start(cfg, &run.slam, None, Some(slam_log_tx)).context("starting SLAM")?;
@@ -390,7 +388,7 @@ where
     let start_s = clock.now_s();
     let mut last_cmd = VelocityCommand::STOP;
     let (mut decisions, mut distance_m, mut goal_reached) = (0u64, 0.0, false);
-    let mut last_pose = odom.pose();
+    let mut last_pose = Pose2::IDENTITY;
     let mut ended_by = None;
     while clock.now_s() - start_s < duration_s {
         if backend.is_finished() {
@@ -408,17 +406,11 @@ where
             eprintln!("dpoom: {:.3} s {:?}: {}", line.stamp_s, line.level, line.text);
         }
         while let Ok(m) = sensor_rx.try_recv() {
-            pose.on_sensor(&m);
-            match &m {
-                SensorMsg::Imu(s) => odom.push_imu(s),
-                SensorMsg::Wheels(w) => {
-                    // A rejected sample (out of order, impossible jump) is skipped: odometry
-                    // goes on from the next one.
-                    if let Ok(p) = odom.push_wheels(w) {
-                        distance_m += p.distance_to(&last_pose);
-                        last_pose = p;
-                    }
-                }
+            // A rejected wheel sample (out of order, impossible jump) is skipped: odometry goes
+            // on from the next one.
+            if let Some(p) = pose.on_sensor(&m) {
+                distance_m += p.distance_to(&last_pose);
+                last_pose = p;
             }
             slam.send(crate::app::slam_task::SlamInput::Sensor(m));
         }
@@ -482,7 +474,7 @@ where
         distance_m,
         final_pose: pose.pose(),
         slam_mode: snap.mode,
-        localization: snap.localization,
+        localization: snap.localization.map(|e| e.state),
         slam_frames: snap.frames,
         goal: goal.map(|g| [g.x_m, g.y_m]),
         goal_reached,

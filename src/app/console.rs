@@ -491,14 +491,18 @@ impl PoseSource {
         }
     }
 
-    pub(crate) fn on_sensor(&mut self, msg: &SensorMsg) {
+    /// Takes one odometry or IMU sample; returns the odometry pose a wheel sample moved to.
+    pub(crate) fn on_sensor(&mut self, msg: &SensorMsg) -> Option<Pose2> {
         match msg {
-            SensorMsg::Imu(s) => self.odom.push_imu(s),
+            SensorMsg::Imu(s) => {
+                self.odom.push_imu(s);
+                None
+            }
             SensorMsg::Wheels(w) => {
                 // A rejected sample is skipped here as in SLAM (which logs it).
-                if let Ok(p) = self.odom.push_wheels(w) {
-                    self.extrapolator.push_odom(w.stamp_s, p);
-                }
+                let p = self.odom.push_wheels(w).ok()?;
+                self.extrapolator.push_odom(w.stamp_s, p);
+                Some(p)
             }
         }
     }
@@ -772,7 +776,7 @@ fn snapshot(
     t.estop = autonomy.estop();
     t.slam_mode = v.slam.mode;
     t.localized = v.slam.localized();
-    t.localization = v.slam.localization.zip(v.slam.localization_sigma_xy_m);
+    t.localization = v.slam.localization.map(|e| (e.state, e.sigma_xy_m()));
     t.battery_v = v.battery_v;
     t.battery_warn_v = cfg.sim.battery.warn_v;
     t.battery_full_v = cfg.sim.battery.full_v;

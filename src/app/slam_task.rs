@@ -34,7 +34,7 @@ use crate::config::Config;
 use crate::hw::DepthFrame;
 use crate::nav::geom::Pose2;
 use crate::nav::grid::OccupancyGrid;
-use crate::nav::localize::LocalizationState;
+use crate::nav::localize::{LocalizationState, PoseEstimate};
 use crate::nav::planner::{PlannerParams, PlanningMap};
 use crate::nav::slam::mode::{SlamEngine, SlamMode};
 use crate::nav::slam::odometry::WheelGeometry;
@@ -91,10 +91,8 @@ pub struct SlamSnapshot {
     pub stamp_s: Option<f64>,
     pub map_from_base: Pose2,
     pub mode: SlamMode,
-    /// Localization's state; `None` while mapping.
-    pub localization: Option<LocalizationState>,
-    /// Localization's position standard deviation, meters; `None` while mapping.
-    pub localization_sigma_xy_m: Option<f64>,
+    /// Localization's estimate (state, covariance); `None` while mapping.
+    pub localization: Option<PoseEstimate>,
     /// Bumped whenever `map` (and `planning`) are replaced.
     pub map_version: u64,
     pub map: Option<Arc<OccupancyGrid>>,
@@ -113,7 +111,7 @@ impl SlamSnapshot {
         match self.mode {
             SlamMode::Mapping => true,
             SlamMode::Localization => matches!(
-                self.localization,
+                self.localization.map(|e| e.state),
                 Some(LocalizationState::Tracking | LocalizationState::Doubtful)
             ),
         }
@@ -197,8 +195,7 @@ pub fn start(
         stamp_s: None,
         map_from_base: engine.pose(),
         mode: engine.mode(),
-        localization: engine.localization().map(|e| e.state),
-        localization_sigma_xy_m: engine.localization().map(|e| e.sigma_xy_m()),
+        localization: engine.localization().copied(),
         map_version: 0,
         map: None,
         planning: None,
@@ -286,8 +283,7 @@ impl SlamWorker {
                 s.stamp_s = Some(frame.stamp_s);
                 s.map_from_base = outcome.map_from_base;
                 s.mode = outcome.mode;
-                s.localization = outcome.localization;
-                s.localization_sigma_xy_m = self.engine.localization().map(|e| e.sigma_xy_m());
+                s.localization = self.engine.localization().copied();
                 s.frames += 1;
                 if s.mode == SlamMode::Mapping && frame.stamp_s >= self.next_map_s {
                     self.next_map_s = frame.stamp_s + MAP_PERIOD_S;
@@ -309,9 +305,7 @@ impl SlamWorker {
                         match l.set_pose(pose, sxy, syaw) {
                             Ok(()) => {
                                 self.snapshot.map_from_base = pose;
-                                self.snapshot.localization = self.engine.localization().map(|e| e.state);
-                                self.snapshot.localization_sigma_xy_m =
-                                    self.engine.localization().map(|e| e.sigma_xy_m());
+                                self.snapshot.localization = self.engine.localization().copied();
                                 self.out.send_replace(Arc::new(self.snapshot.clone()));
                                 self.log(
                                     stamp,
@@ -351,8 +345,7 @@ impl SlamWorker {
             Ok(()) => {
                 self.snapshot.mode = self.engine.mode();
                 self.snapshot.map_from_base = self.engine.pose();
-                self.snapshot.localization = self.engine.localization().map(|e| e.state);
-                self.snapshot.localization_sigma_xy_m = self.engine.localization().map(|e| e.sigma_xy_m());
+                self.snapshot.localization = self.engine.localization().copied();
                 // Localization's map is the mapping session's final map; mapping shows its own
                 // from the next frame on.
                 self.next_map_s = f64::NEG_INFINITY;
@@ -560,12 +553,22 @@ mod tests {
 
     #[test]
     fn goals_are_driven_on_while_tracking_or_in_doubt_and_wait_otherwise() {
-        let snap = |mode, localization| SlamSnapshot {
+        let estimate = |state| PoseEstimate {
+            pose: Pose2::IDENTITY,
+            filter_mean: Pose2::IDENTITY,
+            covariance: [[0.0; 3]; 3],
+            cluster_weight: 1.0,
+            spread_m: 0.0,
+            state,
+            particles: 0,
+            inlier_fraction: 1.0,
+            refined: false,
+        };
+        let snap = |mode, localization: Option<LocalizationState>| SlamSnapshot {
             stamp_s: None,
             map_from_base: Pose2::IDENTITY,
             mode,
-            localization,
-            localization_sigma_xy_m: None,
+            localization: localization.map(estimate),
             map_version: 0,
             map: None,
             planning: None,
