@@ -26,7 +26,7 @@ use tokio::sync::{mpsc, watch};
 
 use crate::app::autonomy::Autonomy;
 use crate::app::backend::{BackendOutputs, SensorMsg, Shared, StampedCommand, COMMAND_TIMEOUT_S};
-use crate::app::console::PoseSource;
+use crate::app::pose_source::PoseSource;
 use crate::app::run::RunArgs;
 use crate::app::slam_task::SlamStart;
 use crate::app::telemetry::{Blocker, Command};

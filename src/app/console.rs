@@ -26,6 +26,7 @@ use tokio::sync::{mpsc, watch};
 use crate::app::autonomy::Autonomy;
 use crate::app::backend::{run_sim_backend, BackendOutputs, SensorMsg, Shared, SimTruth, StampedCommand};
 use crate::app::foxglove_ws::LiveStream;
+use crate::app::pose_source::PoseSource;
 use crate::app::rates::RateMeter;
 use crate::app::recorder::session::{Backpressure, RecordSink};
 use crate::app::recorder::tap::{PathPoses, StackTap};
@@ -39,9 +40,6 @@ use crate::hw::sim::simulator::Simulator;
 use crate::hw::{DepthFrame, VelocityCommand};
 use crate::nav::geom::Pose2;
 use crate::nav::grid::OccupancyGrid;
-use crate::nav::planner::PlanningMap;
-use crate::nav::slam::extrapolate::PoseExtrapolator;
-use crate::nav::slam::odometry::{WheelGeometry, WheelOdometry};
 
 pub fn run_console_on_sim(args: &RunArgs, cfg: Config) -> anyhow::Result<()> {
     let scenario = load_scenario_with_people(&cfg.sim.world, cfg.sim.seed, cfg.sim.people_count)
@@ -467,72 +465,6 @@ fn stop_recording(w: &Wiring, sinks: &mut Sinks, now_s: f64, why: Option<String>
             text,
         });
     });
-}
-
-/// The navigation pose: SLAM's answers carried forward by wheel+gyro odometry, and the map
-/// SLAM publishes with the planning map built from it.
-pub(crate) struct PoseSource {
-    odom: WheelOdometry,
-    extrapolator: PoseExtrapolator,
-    /// The newest SLAM answer taken.
-    pub(crate) slam: Arc<SlamSnapshot>,
-    map_version: u64,
-    slam_rate: RateMeter,
-}
-
-impl PoseSource {
-    pub(crate) fn new(cfg: &Config, initial: Pose2, first: Arc<SlamSnapshot>) -> Self {
-        Self {
-            odom: WheelOdometry::new(WheelGeometry::from_robot(&cfg.robot), cfg.slam.odometry.clone()),
-            extrapolator: PoseExtrapolator::new(initial),
-            slam: first,
-            map_version: 0,
-            slam_rate: RateMeter::new("SLAM", cfg.camera.rate_hz),
-        }
-    }
-
-    /// Takes one odometry or IMU sample; returns the odometry pose a wheel sample moved to.
-    pub(crate) fn on_sensor(&mut self, msg: &SensorMsg) -> Option<Pose2> {
-        match msg {
-            SensorMsg::Imu(s) => {
-                self.odom.push_imu(s);
-                None
-            }
-            SensorMsg::Wheels(w) => {
-                // A rejected sample is skipped here as in SLAM (which logs it).
-                let p = self.odom.push_wheels(w).ok()?;
-                self.extrapolator.push_odom(w.stamp_s, p);
-                Some(p)
-            }
-        }
-    }
-
-    /// Takes SLAM's newest answer; returns the new planning map when the map changed.
-    pub(crate) fn on_slam(&mut self, snap: Arc<SlamSnapshot>) -> Option<Arc<PlanningMap>> {
-        if snap.frames != self.slam.frames {
-            if let Some(t) = snap.stamp_s {
-                self.slam_rate.tick(t);
-            }
-        }
-        match snap.stamp_s {
-            Some(t) => self.extrapolator.correct(t, snap.map_from_base),
-            // Before any frame (start, an operator's pose): the pose as given, from now on.
-            None => {
-                let now = self.extrapolator.odom_at(f64::INFINITY).unwrap_or(Pose2::IDENTITY);
-                self.extrapolator = PoseExtrapolator::new(snap.map_from_base.compose(&now.inverse()));
-            }
-        }
-        let replanned = (snap.map_version != self.map_version)
-            .then(|| snap.planning.clone())
-            .flatten();
-        self.map_version = snap.map_version;
-        self.slam = snap;
-        replanned
-    }
-
-    pub(crate) fn pose(&self) -> Pose2 {
-        self.extrapolator.map_from_base()
-    }
 }
 
 /// The UI's snapshot period, seconds (15 Hz: enough for a terminal over SSH).

@@ -29,6 +29,7 @@ pub mod foxglove_ws;
 pub mod il_original;
 pub mod localize_sim;
 pub mod maps;
+pub mod pose_source;
 pub mod rates;
 pub mod recorder;
 pub mod replay;
