@@ -324,12 +324,16 @@ mod tests {
 
     #[test]
     fn the_experts_config_gives_its_defaults_and_the_views_inflation() {
-        use crate::app::train::expert::{ExpertParams, ExpertView};
-        let c = Config::default();
+        use crate::app::train::expert::ExpertView;
+        // The shipped config file holds the tuning the shipped models were trained with.
+        let shipped = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/dpoom.toml")).unwrap();
+        let mut c = Config::default();
+        assert_eq!(shipped.expert, c.expert);
+        // The view's field of view and mount come from the camera section.
+        c.camera.hfov_deg = 70.0;
         let truth = c.expert.params(ExpertView::Truth, &c.camera);
-        assert_eq!(truth.tuning, ExpertParams::default().tuning);
         assert_eq!(truth.field_inflation_extra_m(), c.expert.field_inflation_extra_m);
-        assert_eq!(truth.view_hfov_rad, c.camera.hfov_deg.to_radians());
+        assert_eq!(truth.view_hfov_rad, 70f64.to_radians());
         let observed = c.expert.params(ExpertView::Observed, &c.camera);
         assert_eq!(
             observed.field_inflation_extra_m(),
