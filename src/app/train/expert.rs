@@ -611,16 +611,18 @@ mod tests {
         let c = open.label();
         assert!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.2, "{c:?}");
         // A wall of a box straight ahead at 1.7 m: it turns to one side and keeps moving.
-        let mut e = PrivilegedExpert::new(
-            &world_with_box(),
-            Pose2::new(0.3, 0.0, 0.0),
-            Point2::new(5.0, 0.0),
-            &robot,
-            ExpertParams::default(),
-        );
-        let mut pose = Pose2::new(0.3, 0.0, 0.0);
-        for _ in 0..200 {
-            e.observe_parts(pose, &[], &[]);
+        drives_past_the_box(ExpertParams::default());
+    }
+
+    /// From 0.3 m, facing the box 1.7 m ahead of [`world_with_box`], the expert's labels take
+    /// the robot past it (x > 3 m within 20 s) without touching it.
+    fn drives_past_the_box(params: ExpertParams) {
+        let robot = RobotConfig::default();
+        let start = Pose2::new(0.3, 0.0, 0.0);
+        let mut e = PrivilegedExpert::new(&world_with_box(), start, Point2::new(5.0, 0.0), &robot, params);
+        let mut pose = start;
+        for k in 0..200 {
+            e.observe_parts_at(k as f64 * 0.1, pose, &[], &[]);
             let c = e.label();
             pose = integrate(pose, c.linear_mps, c.angular_radps, 0.1);
             assert!(
@@ -740,25 +742,7 @@ mod tests {
 
     #[test]
     fn the_observed_expert_gets_around_a_box_it_discovers() {
-        let robot = RobotConfig::default();
-        let mut e = PrivilegedExpert::new(
-            &world_with_box(),
-            Pose2::new(0.3, 0.0, 0.0),
-            Point2::new(5.0, 0.0),
-            &robot,
-            observed(),
-        );
-        let mut pose = Pose2::new(0.3, 0.0, 0.0);
-        for k in 0..200 {
-            e.observe_parts_at(k as f64 * 0.1, pose, &[], &[]);
-            let c = e.label();
-            pose = integrate(pose, c.linear_mps, c.angular_radps, 0.1);
-            assert!(
-                clearance_m(&world_with_box(), &[], pose, &Footprint::from_config(&robot)) > 0.0,
-                "hit the box at {pose:?}"
-            );
-        }
-        assert!(pose.x_m > 3.0, "did not get past the box: {pose:?}");
+        drives_past_the_box(observed());
     }
 
     #[test]
