@@ -333,7 +333,8 @@ mod tests {
         c.camera.hfov_deg = 70.0;
         let truth = c.expert.params(ExpertView::Truth, &c.camera);
         assert_eq!(truth.field_inflation_extra_m(), c.expert.field_inflation_extra_m);
-        assert_eq!(truth.view_hfov_rad, 70f64.to_radians());
+        assert!((truth.view_cone.half_fov_rad - 35f64.to_radians()).abs() < 1e-9);
+        assert_eq!(truth.view_cone.max_range_m, c.expert.view_range_m);
         let observed = c.expert.params(ExpertView::Observed, &c.camera);
         assert_eq!(
             observed.field_inflation_extra_m(),

@@ -26,7 +26,7 @@ fn args(suite: &str, episodes: usize) -> NavBenchArgs {
         holonomic: false,
         perception: "depth".into(),
         all: false,
-        expert_view: "truth".into(),
+        expert_view: Default::default(),
     }
 }
 

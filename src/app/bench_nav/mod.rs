@@ -87,8 +87,8 @@ pub struct NavBenchArgs {
     /// With `--policy expert`: what the expert plans on, `truth` or `observed` (only the
     /// obstacles and people its camera has had in view in the last 5 s; `dpoom train
     /// --expert-view`).
-    #[arg(long, default_value = "truth")]
-    pub expert_view: String,
+    #[arg(long, value_enum, default_value_t = ExpertView::Truth)]
+    pub expert_view: ExpertView,
 }
 
 /// The policies of Table III, in table order.
@@ -383,7 +383,7 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
         ..EpisodeParams::default()
     };
     let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
-    let view = ExpertView::parse(&args.expert_view).context("--expert-view")?;
+    let view = args.expert_view;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
         let r = run_one_with_view(cfg, &args.policy, &model, &ep, &params, view)
@@ -641,9 +641,16 @@ mod tests {
     fn the_expert_view_flag_parses_and_a_bad_one_is_refused() {
         use clap::Parser;
         let a = Cli::try_parse_from(["b", "--policy", "expert"]).unwrap();
-        assert_eq!(a.bench.expert_view, "truth");
-        let a = Cli::try_parse_from(["b", "--policy", "expert", "--episodes", "1", "--expert-view", "seen"]).unwrap();
-        let e = run_suite(&Config::default(), &a.bench).unwrap_err();
-        assert!(format!("{e:#}").contains("--expert-view"), "{e:#}");
+        assert_eq!(a.bench.expert_view, ExpertView::Truth);
+        let a = Cli::try_parse_from(["b", "--policy", "expert", "--expert-view", "observed"]).unwrap();
+        assert_eq!(a.bench.expert_view, ExpertView::Observed);
+        let Err(e) = Cli::try_parse_from(["b", "--policy", "expert", "--expert-view", "seen"]) else {
+            panic!("--expert-view seen was accepted")
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains("--expert-view") && e.contains("seen") && e.contains("observed"),
+            "{e}"
+        );
     }
 }

@@ -32,9 +32,10 @@ use crate::hw::sim::world::{Cylinder, World};
 use crate::hw::{Clock, VelocityCommand};
 use crate::nav::geom::{wrap_angle, Point2, Pose2};
 use crate::nav::grid::MapLimits;
+use crate::nav::obstacles::ViewCone;
 
 /// What the expert plans on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum ExpertView {
     /// Every obstacle and person of the simulator.
     #[default]
@@ -43,26 +44,13 @@ pub enum ExpertView {
     Observed,
 }
 
-impl ExpertView {
-    pub const NAMES: [&'static str; 2] = ["truth", "observed"];
-
-    pub fn parse(s: &str) -> anyhow::Result<Self> {
-        match s {
-            "truth" => Ok(Self::Truth),
-            "observed" => Ok(Self::Observed),
-            other => anyhow::bail!("expert view `{other}` (known: {})", Self::NAMES.join(", ")),
-        }
-    }
-}
-
 /// What the expert runs with: the configuration's tuning, the view and the camera's geometry.
 #[derive(Debug, Clone)]
 pub struct ExpertParams {
     pub view: ExpertView,
-    /// Observed view: the camera's horizontal field of view, radians.
-    pub view_hfov_rad: f64,
-    /// Observed view: the camera's optical centre ahead of the base origin, meters.
-    pub view_forward_m: f64,
+    /// Observed view: what the camera covers, in `base_link` (its mount, field of view and
+    /// `view_range_m`).
+    pub view_cone: ViewCone,
     pub tuning: ExpertConfig,
 }
 
@@ -180,8 +168,7 @@ impl ExpertConfig {
     pub fn params(&self, view: ExpertView, camera: &crate::config::CameraConfig) -> ExpertParams {
         ExpertParams {
             view,
-            view_hfov_rad: camera.hfov_deg.to_radians(),
-            view_forward_m: camera.mount_forward_m,
+            view_cone: ViewCone::new(&camera.intrinsics(), &camera.mount(), self.view_range_m),
             tuning: self.clone(),
         }
     }
@@ -438,46 +425,23 @@ impl PrivilegedExpert {
         }
     }
 
-    /// Whether a world point is inside the camera's horizontal field of view and range.
-    fn point_in_view(&self, p: Point2<f64>) -> bool {
-        let q = self.pose.inverse().transform_point(p);
-        let (x, y) = (q.x - self.params.view_forward_m, q.y);
-        x > 0.0 && x.hypot(y) <= self.params.tuning.view_range_m && y.atan2(x).abs() <= self.params.view_hfov_rad / 2.0
+    /// Whether a world disc is at least partly inside the camera's view.
+    fn disc_in_view(&self, centre: Point2<f64>, radius_m: f64) -> bool {
+        let q = self.pose.inverse().transform_point(centre);
+        self.params.view_cone.sees(q, radius_m)
     }
 
     /// Some of the box's outline (corners, edge midpoints) is in view.
     fn box_in_view(&self, b: &crate::hw::sim::world::BoxObstacle) -> bool {
-        let (s, c) = b.yaw_rad.sin_cos();
-        let (hx, hy) = (b.size_x_m / 2.0, b.size_y_m / 2.0);
-        [
-            (-1.0, -1.0),
-            (-1.0, 0.0),
-            (-1.0, 1.0),
-            (0.0, -1.0),
-            (0.0, 1.0),
-            (1.0, -1.0),
-            (1.0, 0.0),
-            (1.0, 1.0),
-        ]
-        .iter()
-        .any(|&(a, b2)| {
-            let (lx, ly) = (a * hx, b2 * hy);
-            self.point_in_view(Point2::new(
-                b.center_x_m + c * lx - s * ly,
-                b.center_y_m + s * lx + c * ly,
-            ))
+        let corners = b.rect().corners();
+        (0..4).any(|k| {
+            let (a, c) = (corners[k], corners[(k + 1) % 4]);
+            self.disc_in_view(a, 0.0) || self.disc_in_view(Point2::from((a.coords + c.coords) / 2.0), 0.0)
         })
     }
 
-    /// Some of the cylinder's outline (eight points) is in view.
     fn cylinder_in_view(&self, cy: &Cylinder) -> bool {
-        (0..8).any(|k| {
-            let a = k as f64 * std::f64::consts::FRAC_PI_4;
-            self.point_in_view(Point2::new(
-                cy.x_m + cy.radius_m * a.cos(),
-                cy.y_m + cy.radius_m * a.sin(),
-            ))
-        })
+        self.disc_in_view(Point2::new(cy.x_m, cy.y_m), cy.radius_m)
     }
 
     /// How many statics it plans on (diagnostics, tests).
@@ -661,9 +625,10 @@ mod tests {
 
     #[test]
     fn expert_views_parse_by_name() {
-        assert_eq!(ExpertView::parse("truth").unwrap(), ExpertView::Truth);
-        assert_eq!(ExpertView::parse("observed").unwrap(), ExpertView::Observed);
-        assert!(ExpertView::parse("seen").is_err());
+        use clap::ValueEnum;
+        assert_eq!(ExpertView::from_str("truth", false).unwrap(), ExpertView::Truth);
+        assert_eq!(ExpertView::from_str("observed", false).unwrap(), ExpertView::Observed);
+        assert!(ExpertView::from_str("seen", false).is_err());
         assert_eq!(ExpertParams::default().view, ExpertView::Truth);
     }
 

@@ -119,8 +119,8 @@ pub struct TrainArgs {
     /// What the expert plans on when it labels and drives: `truth` (every obstacle and person)
     /// or `observed` (only those the camera has had in view in the last 5 s, so its labels
     /// depend on what the student can know).
-    #[arg(long, default_value = "truth")]
-    pub expert_view: String,
+    #[arg(long, value_enum, default_value_t = ExpertView::Truth)]
+    pub expert_view: ExpertView,
     /// Label the expert and DAgger states nearer than this to an obstacle (meters, the nearest
     /// lane dead-end or side sector of the memory; 0 = off) by MORP-RB instead of the expert:
     /// RB's decisions there are a function of what the student sees. In the expert stage RB's
@@ -415,7 +415,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         bail!("--epochs 0 skips behaviour cloning, which needs a model to start from (--init)");
     }
     let labels = dagger::Labels {
-        view: ExpertView::parse(&args.expert_view).context("--expert-view")?,
+        view: args.expert_view,
         rb_near_m: args.rb_labels_near_m,
     };
     if !(labels.rb_near_m.is_finite() && labels.rb_near_m >= 0.0) {
@@ -634,22 +634,18 @@ mod tests {
     }
 
     #[test]
-    fn expert_view_is_truth_by_default_and_a_bad_one_is_refused_before_any_work() {
+    fn expert_view_is_truth_by_default_and_a_bad_one_is_refused_by_the_parser() {
         use clap::Parser;
         let a = Cli::try_parse_from(["t", "--out", "/nonexistent/m.safetensors"]).unwrap();
-        assert_eq!(a.train.expert_view, "truth");
-        let a = Cli::try_parse_from([
-            "t",
-            "--out",
-            "/nonexistent/m.safetensors",
-            "--expert-episodes",
-            "1",
-            "--expert-view",
-            "seen",
-        ])
-        .unwrap();
-        let e = run(&a.train, &Config::default()).unwrap_err();
-        assert!(format!("{e:#}").contains("--expert-view"), "{e:#}");
+        assert_eq!(a.train.expert_view, ExpertView::Truth);
+        let Err(e) = Cli::try_parse_from(["t", "--out", "/nonexistent/m.safetensors", "--expert-view", "seen"]) else {
+            panic!("--expert-view seen was accepted")
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains("--expert-view") && e.contains("seen") && e.contains("observed"),
+            "{e}"
+        );
     }
 
     #[test]
