@@ -620,7 +620,14 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
         return crate::app::console::run_console_with_log(args, cfg.clone(), backend, slam, (log_tx, log_rx));
     }
     let shared = Arc::new(Shared::default());
-    watch_ctrl_c(shared.clone());
+    {
+        // The loop then stops the wheels and turns the torque off before the process exits (a
+        // second signal ends it at once; the motors' bus watchdog then stops them).
+        let shared = shared.clone();
+        crate::app::signals::on_stop_signal("dpoom-ctrl-c", None, move || {
+            shared.shutdown.store(true, Ordering::SeqCst)
+        })?;
+    }
     let goal = args.goal.map(|(x, y)| Pose2::new(x, y, 0.0));
     let run = HeadlessRun {
         camera_label: label,
@@ -678,23 +685,6 @@ fn run_robot_with_camera(args: &RunArgs, cfg: &Config) -> anyhow::Result<()> {
         Some(why) if why != "shutdown requested" => anyhow::bail!("robot run failed: {why}"),
         _ => Ok(()),
     }
-}
-
-/// Ctrl-C sets `shared.shutdown`, so the loop stops the wheels and turns the torque off before
-/// the process exits (a second Ctrl-C kills it as usual; the motors' bus watchdog then stops them).
-#[cfg(feature = "realsense")]
-fn watch_ctrl_c(shared: Arc<Shared>) {
-    let _ = std::thread::Builder::new().name("dpoom-ctrl-c".into()).spawn(move || {
-        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else {
-            return;
-        };
-        if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
-            shared.shutdown.store(true, Ordering::SeqCst);
-            // Restore the default action: a second Ctrl-C ends the process at once.
-            let _ = rt.block_on(tokio::signal::ctrl_c());
-            std::process::exit(130);
-        }
-    });
 }
 
 #[cfg(test)]

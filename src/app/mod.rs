@@ -34,6 +34,7 @@ pub mod rates;
 pub mod recorder;
 pub mod replay;
 pub mod run;
+pub mod signals;
 pub mod slam_sim;
 pub mod slam_task;
 pub mod telemetry;

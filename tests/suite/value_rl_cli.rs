@@ -43,7 +43,7 @@ fn bench_args(policy: &str, model: &Path, suite: &str, episodes: usize) -> NavBe
         holonomic: true,
         perception: "perfect".into(),
         all: false,
-        expert_view: "truth".into(),
+        expert_view: Default::default(),
     }
 }
 
@@ -186,4 +186,62 @@ fn shipped_models_navigate_crowdnav_circle_crossing() {
             r.timeout_rate
         );
     }
+}
+
+/// `dpoom train-rl` as a process: the first SIGTERM (what `kill` and systemd send) stops the
+/// run after its current episode with the state and the model so far written, and the command
+/// fails (status 1, not the second signal's 130: the schedule did not finish) saying how to
+/// resume.
+#[test]
+fn train_rl_stops_on_sigterm_with_its_state_written() {
+    use std::io::Read;
+    use std::process::{Command, Stdio};
+    use std::sync::mpsc;
+    use std::time::{Duration, Instant};
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.safetensors");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpoom"))
+        .args(["train-rl", "--policy", "cadrl", "--il-episodes", "20", "--il-epochs", "1"])
+        .args(["--rl-episodes", "1000000", "--train-batches", "1", "--batch", "8"])
+        .args(["--eval-every", "0", "--eval-episodes", "1", "--checkpoint-every", "0"])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = stderr.read(&mut buf) {
+            if n == 0 || tx.send(String::from_utf8_lossy(&buf[..n]).into_owned()).is_err() {
+                break;
+            }
+        }
+    });
+    let mut text = String::new();
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while !text.contains("rl: episode") {
+        match rx.recv_timeout(Duration::from_secs(1)) {
+            Ok(chunk) => text.push_str(&chunk),
+            Err(mpsc::RecvTimeoutError::Timeout) if Instant::now() < deadline => {}
+            Err(e) => {
+                let _ = child.kill();
+                panic!("no RL progress ({e:?}): {text}");
+            }
+        }
+    }
+    // SAFETY: kill(2) on the pid of a child this test spawned and has not yet waited for.
+    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
+    let status = child.wait().unwrap();
+    reader.join().unwrap();
+    text.extend(rx.try_iter());
+    assert_eq!(status.code(), Some(1), "{text}");
+    assert!(text.contains("stopping after this episode"), "{text}");
+    assert!(text.contains("stopped after RL episode") && text.contains("--resume"), "{text}");
+    let state = out.with_extension("train-state");
+    assert!(state.is_file(), "no state at {}: {text}", state.display());
+    assert!(out.is_file(), "no model at {}", out.display());
 }

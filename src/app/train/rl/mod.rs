@@ -930,39 +930,6 @@ fn keep_large_allocations() {
     }
 }
 
-/// Sets the stop flag on the first Ctrl-C or SIGTERM (the run then writes its state after the
-/// current episode); a second one ends the process at once.
-fn stop_on_signal(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal watcher")?;
-    std::thread::Builder::new()
-        .name("train-rl-signals".into())
-        .spawn(move || {
-            rt.block_on(async move {
-                use tokio::signal::unix::{signal, SignalKind};
-                let (Ok(mut int), Ok(mut term)) = (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
-                else {
-                    return;
-                };
-                tokio::select! {
-                    _ = int.recv() => {}
-                    _ = term.recv() => {}
-                }
-                stop.store(true, std::sync::atomic::Ordering::Relaxed);
-                eprintln!("\nstopping after this episode (the state is written to resume from); again to quit now");
-                tokio::select! {
-                    _ = int.recv() => {}
-                    _ = term.recv() => {}
-                }
-                std::process::exit(130);
-            })
-        })
-        .context("starting the signal watcher")?;
-    Ok(())
-}
-
 pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
     let kind = Kind::parse(&args.policy)?;
     check_args(args)?;
@@ -979,7 +946,15 @@ pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
         ..args.clone()
     };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    stop_on_signal(stop.clone())?;
+    {
+        // The run writes its state after the current episode; a second signal quits at once.
+        let stop = stop.clone();
+        crate::app::signals::on_stop_signal(
+            "train-rl-signals",
+            Some("stopping after this episode (the state is written to resume from); again to quit now"),
+            move || stop.store(true, std::sync::atomic::Ordering::Relaxed),
+        )?;
+    }
     let tty = std::io::stderr().is_terminal();
     let wall = Instant::now();
     let mut last_print = Instant::now();
