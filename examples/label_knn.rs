@@ -12,6 +12,7 @@
 use std::path::PathBuf;
 
 use dpoom::app::train::demos::load_demos;
+use dpoom::app::train::fit::normalisation;
 use dpoom::config::Config;
 use dpoom::nav::policy::il::{LayoutSpec, MemorySpec};
 
@@ -28,42 +29,34 @@ fn main() -> anyhow::Result<()> {
         .collect();
     paths.sort();
     let demos = load_demos(&paths, Some(&spec))?;
-    // (file, input, label) of the near windows.
-    let mut xs: Vec<Vec<f32>> = Vec::new();
-    let mut ys: Vec<[f32; 2]> = Vec::new();
+    // The near windows and their files.
+    let mut near = Vec::new();
     let mut file: Vec<usize> = Vec::new();
     let mut all = 0usize;
     for (i, d) in demos.iter().enumerate() {
         for s in d.windows(&spec)? {
             all += 1;
             if s.clearance_m < near_m {
-                xs.push(s.x);
-                ys.push(s.y);
+                near.push(s);
                 file.push(i);
             }
         }
     }
-    let n = xs.len();
+    let n = near.len();
     anyhow::ensure!(n > k + 1, "only {n} near windows");
-    let dim = xs[0].len();
-    // Standardise each input dimension over the near windows.
-    let mut mean = vec![0f64; dim];
-    let mut var = vec![0f64; dim];
-    for x in &xs {
-        for (j, &v) in x.iter().enumerate() {
-            mean[j] += v as f64 / n as f64;
-        }
-    }
-    for x in &xs {
-        for (j, &v) in x.iter().enumerate() {
-            var[j] += (v as f64 - mean[j]).powi(2) / n as f64;
-        }
-    }
-    for x in &mut xs {
-        for (j, v) in x.iter_mut().enumerate() {
-            *v = ((*v as f64 - mean[j]) / var[j].sqrt().max(1e-6)) as f32;
-        }
-    }
+    // Standardise each input dimension over the near windows, as training does.
+    let (mean, std) = normalisation(&near, near[0].x.len());
+    let ys: Vec<[f32; 2]> = near.iter().map(|s| s.y).collect();
+    let xs: Vec<Vec<f32>> = near
+        .into_iter()
+        .map(|s| {
+            s.x.iter()
+                .zip(&mean)
+                .zip(&std)
+                .map(|((v, m), sd)| (v - m) / sd)
+                .collect()
+        })
+        .collect();
     let label_var = |c: usize| {
         let m = ys.iter().map(|y| y[c] as f64).sum::<f64>() / n as f64;
         ys.iter().map(|y| (y[c] as f64 - m).powi(2)).sum::<f64>() / n as f64
