@@ -202,7 +202,15 @@ fn train_rl_stops_on_sigterm_with_its_state_written() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.safetensors");
     let mut child = Command::new(env!("CARGO_BIN_EXE_dpoom"))
-        .args(["train-rl", "--policy", "cadrl", "--il-episodes", "20", "--il-epochs", "1"])
+        .args([
+            "train-rl",
+            "--policy",
+            "cadrl",
+            "--il-episodes",
+            "20",
+            "--il-epochs",
+            "1",
+        ])
         .args(["--rl-episodes", "1000000", "--train-batches", "1", "--batch", "8"])
         .args(["--eval-every", "0", "--eval-episodes", "1", "--checkpoint-every", "0"])
         .arg("--out")
@@ -240,7 +248,10 @@ fn train_rl_stops_on_sigterm_with_its_state_written() {
     text.extend(rx.try_iter());
     assert_eq!(status.code(), Some(1), "{text}");
     assert!(text.contains("stopping after this episode"), "{text}");
-    assert!(text.contains("stopped after RL episode") && text.contains("--resume"), "{text}");
+    assert!(
+        text.contains("stopped after RL episode") && text.contains("--resume"),
+        "{text}"
+    );
     let state = out.with_extension("train-state");
     assert!(state.is_file(), "no state at {}: {text}", state.display());
     assert!(out.is_file(), "no model at {}", out.display());
