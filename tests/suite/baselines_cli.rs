@@ -27,6 +27,7 @@ fn args(suite: &str, episodes: usize) -> NavBenchArgs {
         perception: "depth".into(),
         all: false,
         expert_view: Default::default(),
+        seeds: None,
     }
 }
 

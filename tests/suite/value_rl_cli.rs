@@ -44,6 +44,7 @@ fn bench_args(policy: &str, model: &Path, suite: &str, episodes: usize) -> NavBe
         perception: "perfect".into(),
         all: false,
         expert_view: Default::default(),
+        seeds: None,
     }
 }
 

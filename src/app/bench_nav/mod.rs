@@ -57,6 +57,12 @@ pub struct NavBenchArgs {
     pub episodes: Option<usize>,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Run the suite with each of these seeds and pool the episodes: a range `1-16` or a list
+    /// `1,2,5` (overrides `--seed`). A suite is ten scenarios a seed, so one seed's rate moves
+    /// in steps of a tenth; the report gives each seed's rates too, and episode names get an
+    /// `s<seed>-` prefix.
+    #[arg(long, value_name = "SEEDS")]
+    pub seeds: Option<SeedList>,
     /// Compute-time multiplier standing for the target computer (0 = instantaneous decisions).
     #[arg(long, default_value_t = EpisodeParams::default().platform_factor)]
     pub platform_factor: f64,
@@ -203,11 +209,60 @@ pub struct EpisodeRow {
     pub median_compute_us: f64,
 }
 
+/// The seeds of `--seeds`: `A-B` (inclusive) or `A,B,C`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SeedList(pub Vec<u64>);
+
+impl std::str::FromStr for SeedList {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let number = |t: &str| {
+            t.trim()
+                .parse::<u64>()
+                .map_err(|_| format!("`{t}` in `{s}` is not a seed (a whole number)"))
+        };
+        let seeds: Vec<u64> = match s.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (number(a)?, number(b)?);
+                if a > b {
+                    return Err(format!("the range `{s}` is empty (write the smaller seed first)"));
+                }
+                if b - a >= 10_000 {
+                    return Err(format!("the range `{s}` holds more than 10000 seeds"));
+                }
+                (a..=b).collect()
+            }
+            None => s.split(',').map(number).collect::<Result<_, _>>()?,
+        };
+        let mut unique = seeds.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        if unique.len() != seeds.len() {
+            return Err(format!("`{s}` names a seed twice"));
+        }
+        Ok(Self(seeds))
+    }
+}
+
+/// One seed's share of a pooled run.
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedOutcome {
+    pub seed: u64,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub collision_rate: f64,
+    pub timeout_rate: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct NavBenchReport {
     pub policy: String,
     pub suite: String,
+    /// The first seed (`--seed`, or the first of `--seeds`).
     pub seed: u64,
+    /// Every seed run, with its rates (one entry without `--seeds`).
+    pub per_seed: Vec<SeedOutcome>,
     pub platform_factor: f64,
     pub episodes: usize,
     pub success_rate: f64,
@@ -338,6 +393,35 @@ pub fn run_one_with_view(
 
 /// Runs a whole suite and aggregates it.
 pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchReport, Vec<(Episode, EpisodeResult)>)> {
+    let seeds = args.seeds.as_ref().map_or_else(|| vec![args.seed], |l| l.0.clone());
+    let mut all = Vec::new();
+    let mut per_seed = Vec::with_capacity(seeds.len());
+    for &seed in &seeds {
+        let mut results = run_suite_seed(cfg, args, seed)?;
+        let count = |o: Outcome| results.iter().filter(|(_, r)| r.outcome == o).count() as f64;
+        let n = results.len().max(1) as f64;
+        per_seed.push(SeedOutcome {
+            seed,
+            episodes: results.len(),
+            success_rate: count(Outcome::Success) / n,
+            collision_rate: count(Outcome::Collision) / n,
+            timeout_rate: count(Outcome::Timeout) / n,
+        });
+        if seeds.len() > 1 {
+            for (ep, _) in &mut results {
+                ep.name = format!("s{seed}-{}", ep.name);
+            }
+        }
+        all.extend(results);
+    }
+    let mut report = aggregate(args, &all);
+    report.seed = seeds[0];
+    report.per_seed = per_seed;
+    Ok((report, all))
+}
+
+/// One seed of [`run_suite`].
+fn run_suite_seed(cfg: &Config, args: &NavBenchArgs, seed: u64) -> anyhow::Result<Vec<(Episode, EpisodeResult)>> {
     if !(args.platform_factor.is_finite() && args.platform_factor >= 0.0) {
         anyhow::bail!(
             "--platform-factor {} must be a non-negative number",
@@ -365,9 +449,9 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
             args.episodes,
             args.holonomic,
             perception,
-            args.seed,
+            seed,
         )?;
-        return Ok((aggregate(args, &results), results));
+        return Ok(results);
     }
     if args.holonomic || perception != crowdnav::Perception::Depth {
         anyhow::bail!(
@@ -376,7 +460,7 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
             args.suite
         );
     }
-    let episodes = build_suite(&args.suite, args.seed, args.episodes, &args.data)?;
+    let episodes = build_suite(&args.suite, seed, args.episodes, &args.data)?;
     let params = EpisodeParams {
         platform_factor: args.platform_factor,
         full_frames: args.full_frames,
@@ -390,7 +474,7 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
             .with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
-    Ok((aggregate(args, &results), results))
+    Ok(results)
 }
 
 fn aggregate(args: &NavBenchArgs, results: &[(Episode, EpisodeResult)]) -> NavBenchReport {
@@ -410,6 +494,7 @@ fn aggregate(args: &NavBenchArgs, results: &[(Episode, EpisodeResult)]) -> NavBe
         policy: args.policy.clone(),
         suite: args.suite.clone(),
         seed: args.seed,
+        per_seed: Vec::new(),
         platform_factor: args.platform_factor,
         episodes: results.len(),
         success_rate: count(Outcome::Success) / n,
@@ -479,6 +564,13 @@ pub fn markdown_table(r: &NavBenchReport) -> String {
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
     s.push_str(&summary_row(r));
+    if r.per_seed.len() > 1 {
+        let _ = write!(s, "  success by seed:");
+        for p in &r.per_seed {
+            let _ = write!(s, " {}: {:.2}", p.seed, p.success_rate);
+        }
+        s.push('\n');
+    }
     for row in &r.rows {
         if row.outcome != Outcome::Success {
             let _ = writeln!(
@@ -635,6 +727,70 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         bench: NavBenchArgs,
+    }
+
+    #[test]
+    fn seed_lists_parse_as_ranges_or_lists_and_nonsense_is_named() {
+        assert_eq!("1-4".parse::<SeedList>().unwrap().0, vec![1, 2, 3, 4]);
+        assert_eq!("7".parse::<SeedList>().unwrap().0, vec![7]);
+        assert_eq!("1, 2,5".parse::<SeedList>().unwrap().0, vec![1, 2, 5]);
+        for (bad, says) in [
+            ("4-1", "empty"),
+            ("1,x", "`x`"),
+            ("1,2,1", "twice"),
+            ("", "not a seed"),
+            ("0-99999", "more than"),
+        ] {
+            let e = bad.parse::<SeedList>().unwrap_err();
+            assert!(e.contains(says) && e.contains(bad), "{bad}: {e}");
+        }
+        use clap::Parser;
+        let a = Cli::try_parse_from(["b", "--seeds", "3-5"]).unwrap();
+        assert_eq!(a.bench.seeds, Some(SeedList(vec![3, 4, 5])));
+        assert!(Cli::try_parse_from(["b", "--seeds", "5-3"]).is_err());
+    }
+
+    /// `--seeds` pools whole single-seed runs: every episode is the one `--seed` runs, named
+    /// by its seed, and the pooled rates are the episodes' over all seeds.
+    #[test]
+    fn several_seeds_pool_the_single_seed_runs() {
+        use clap::Parser;
+        let cfg = Config::default();
+        let base = [
+            "b",
+            "--policy",
+            "rb",
+            "--suite",
+            "paper-static",
+            "--episodes",
+            "2",
+            "--platform-factor",
+            "0",
+        ];
+        let pooled = Cli::try_parse_from(base.iter().copied().chain(["--seeds", "2,5"])).unwrap();
+        let (report, results) = run_suite(&cfg, &pooled.bench).unwrap();
+        assert_eq!(report.episodes, 4);
+        assert_eq!(report.seed, 2);
+        assert_eq!(report.per_seed.iter().map(|p| p.seed).collect::<Vec<_>>(), vec![2, 5]);
+        let mut outcomes = Vec::new();
+        for seed in ["2", "5"] {
+            let one = Cli::try_parse_from(base.iter().copied().chain(["--seed", seed])).unwrap();
+            let (r, res) = run_suite(&cfg, &one.bench).unwrap();
+            assert_eq!(r.per_seed.len(), 1);
+            let p = report.per_seed.iter().find(|p| p.seed.to_string() == seed).unwrap();
+            assert_eq!((p.episodes, p.success_rate), (r.episodes, r.success_rate));
+            for (ep, e) in res {
+                outcomes.push((format!("s{seed}-{}", ep.name), e.outcome, e.sim_s));
+            }
+        }
+        let got: Vec<_> = results
+            .iter()
+            .map(|(ep, e)| (ep.name.clone(), e.outcome, e.sim_s))
+            .collect();
+        assert_eq!(got, outcomes);
+        let successes = outcomes.iter().filter(|o| o.1 == Outcome::Success).count();
+        assert_eq!(report.success_rate, successes as f64 / 4.0);
+        assert!(markdown_table(&report).contains("success by seed: 2:"));
     }
 
     #[test]
