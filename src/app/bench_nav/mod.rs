@@ -367,7 +367,10 @@ pub fn run_one_with_view(
         }
         ("expert", _) => {
             let record = crate::nav::policy::il::LayoutSpec::native(1, cfg.morp.lanes);
-            let labels = crate::app::train::dagger::Labels { view, rb_near_m: 0.0 };
+            let labels = crate::app::train::dagger::Labels {
+                view,
+                ..Default::default()
+            };
             Ok(crate::app::train::dagger::rollout(&cfg, ep, None, 1.0, params, &record, &labels)?.result)
         }
         ("il-original", PolicyModel::Il(net)) => {

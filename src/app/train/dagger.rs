@@ -10,6 +10,7 @@
 
 use std::sync::{Arc, Mutex};
 
+use anyhow::Context;
 use rand::{Rng, SeedableRng};
 
 use crate::app::autonomy::Autonomy;
@@ -22,7 +23,7 @@ use crate::hw::{Clock, DepthFrame, VelocityCommand};
 use crate::nav::depth::{CameraMount, Intrinsics};
 use crate::nav::geom::Pose2;
 use crate::nav::policy::il::{IlNet, LayoutSpec, MemoryInput, MemorySpec, MorpIl};
-use crate::nav::policy::rb::MorpRb;
+use crate::nav::policy::rb::{MorpRb, RbParams};
 use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 
 use super::demos::{NativeDemoWriter, NativeRow};
@@ -38,6 +39,22 @@ pub struct Labels {
     /// parameters, fed every step) instead of the expert: RB's decisions there are a function of
     /// what the student sees. 0: never.
     pub rb_near_m: f64,
+    /// The labelling RB's `blocked_range_m` instead of the configuration's: a teacher that
+    /// turns away earlier leaves the student margin for its own errors.
+    pub rb_blocked_range_m: Option<f64>,
+}
+
+impl Labels {
+    /// The parameters of the labelling MORP-RB: the configuration's, with `rb_blocked_range_m`.
+    pub fn rb_params(&self, cfg: &Config) -> anyhow::Result<RbParams> {
+        let mut p = cfg.rb.clone();
+        if let Some(m) = self.rb_blocked_range_m {
+            p.blocked_range_m = m;
+            p.validate()
+                .with_context(|| format!("the labelling MORP-RB's blocked range {m} m"))?;
+        }
+        Ok(p)
+    }
 }
 
 #[derive(Debug)]
@@ -210,7 +227,10 @@ pub fn rollout(
             .filter(|_| record.sectors() > 0)
             .map(|m| (m, MemoryInput::default())),
         rb: if labels.rb_near_m > 0.0 {
-            Some((MorpRb::new(cfg.rb.clone(), cfg.robot.clone())?, labels.rb_near_m))
+            Some((
+                MorpRb::new(labels.rb_params(&cfg)?, cfg.robot.clone())?,
+                labels.rb_near_m,
+            ))
         } else {
             None
         },
@@ -342,6 +362,7 @@ mod tests {
         let labels = Labels {
             view: ExpertView::Observed,
             rb_near_m: 1.0,
+            rb_blocked_range_m: None,
         };
         let r = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap();
         assert!(
@@ -352,5 +373,34 @@ mod tests {
         );
         let plain = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &Labels::default()).unwrap();
         assert_eq!(plain.rb_labels, 0);
+        // RB labelling everything: the wall is beyond the configuration's blocked range at the
+        // start, so RB labels driving on; with a blocked range past the wall, turning in place.
+        let labels = Labels {
+            rb_near_m: 100.0,
+            ..labels
+        };
+        let r = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap();
+        // The fastest forward label of the first second.
+        let first_label_v = |r: &Rollout| -> f64 {
+            let v = |row: &str| row.split(',').nth(5).unwrap().parse::<f64>().unwrap();
+            r.demo.text().lines().skip(1).take(30).map(v).fold(0.0, f64::max)
+        };
+        assert!(cfg.rb.blocked_range_m < 1.0);
+        assert!(first_label_v(&r) > 0.0, "{}", first_label_v(&r));
+        let wide = Labels {
+            rb_blocked_range_m: Some(1.3),
+            ..labels
+        };
+        let early = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &wide).unwrap();
+        assert_eq!(first_label_v(&early), 0.0);
+        // A blocked range the configuration would refuse is refused, naming it.
+        let bad = Labels {
+            rb_blocked_range_m: Some(-1.0),
+            ..labels
+        };
+        let Err(e) = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &bad) else {
+            panic!("a negative blocked range was accepted")
+        };
+        assert!(format!("{e:#}").contains("blocked range -1"), "{e:#}");
     }
 }

@@ -127,6 +127,11 @@ pub struct TrainArgs {
     /// command is then also the one executed there.
     #[arg(long, default_value_t = 0.0)]
     pub rb_labels_near_m: f64,
+    /// The labelling MORP-RB's `blocked_range_m` (meters; default: the configuration's
+    /// `rb.blocked_range_m`). The shipped model learnt from 0.9: a teacher that turns away
+    /// earlier than the RB it is compared with leaves margin for the student's own errors.
+    #[arg(long, value_name = "M")]
+    pub rb_labels_blocked_range_m: Option<f64>,
 }
 
 /// Episodes for training: the named suites on seeds far from the benchmark's (1), so the
@@ -417,7 +422,9 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
     let labels = dagger::Labels {
         view: args.expert_view,
         rb_near_m: args.rb_labels_near_m,
+        rb_blocked_range_m: args.rb_labels_blocked_range_m,
     };
+    labels.rb_params(cfg).context("--rb-labels-blocked-range-m")?;
     if !(labels.rb_near_m.is_finite() && labels.rb_near_m >= 0.0) {
         bail!("--rb-labels-near-m {} must be a distance >= 0", labels.rb_near_m);
     }
