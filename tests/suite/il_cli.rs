@@ -144,12 +144,12 @@ fn the_shipped_native_model_drives_a_benchmark_episode() {
     assert!(v["success_rate"].as_f64().unwrap() >= 1.0, "{v}");
 }
 
-/// The shipped model among the paper's static boxes, seed 1, no compute delay: 0.80 when it
-/// was committed (session 11; the session-10 model scored 0.67-0.70), with a margin of two
-/// episodes for floating-point differences between CPUs.
+/// The shipped model among the paper's static boxes, seed 1, no compute delay: 0.87 when it
+/// was committed (session 12; the session-11 model scores 0.80, the session-10 model
+/// 0.67-0.70), with a margin of one episode for floating-point differences between CPUs.
 #[test]
 fn the_shipped_native_model_passes_most_of_paper_static() {
     let v = bench_shipped_il(&["--suite", "paper-static", "--seed", "1"]);
     assert_eq!(v["episodes"], 30);
-    assert!(v["success_rate"].as_f64().unwrap() >= 0.73, "{v}");
+    assert!(v["success_rate"].as_f64().unwrap() >= 0.83, "{v}");
 }
