@@ -58,9 +58,9 @@ pub struct NavBenchArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Run the suite with each of these seeds and pool the episodes: a range `1-16` or a list
-    /// `1,2,5` (overrides `--seed`). A suite is ten scenarios a seed, so one seed's rate moves
-    /// in steps of a tenth; the report gives each seed's rates too, and episode names get an
-    /// `s<seed>-` prefix.
+    /// `1,2,5` (overrides `--seed`). The DPoom suites draw ten scenarios a seed, so one seed's
+    /// rate moves in steps of a tenth (in the CrowdNav suites the seed changes only the depth
+    /// noise). The report gives each seed's rates too; episode names get an `s<seed>-` prefix.
     #[arg(long, value_name = "SEEDS")]
     pub seeds: Option<SeedList>,
     /// Compute-time multiplier standing for the target computer (0 = instantaneous decisions).
@@ -401,14 +401,13 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
     let mut per_seed = Vec::with_capacity(seeds.len());
     for &seed in &seeds {
         let mut results = run_suite_seed(cfg, args, seed)?;
-        let count = |o: Outcome| results.iter().filter(|(_, r)| r.outcome == o).count() as f64;
-        let n = results.len().max(1) as f64;
+        let one = aggregate(args, &results);
         per_seed.push(SeedOutcome {
             seed,
-            episodes: results.len(),
-            success_rate: count(Outcome::Success) / n,
-            collision_rate: count(Outcome::Collision) / n,
-            timeout_rate: count(Outcome::Timeout) / n,
+            episodes: one.episodes,
+            success_rate: one.success_rate,
+            collision_rate: one.collision_rate,
+            timeout_rate: one.timeout_rate,
         });
         if seeds.len() > 1 {
             for (ep, _) in &mut results {
