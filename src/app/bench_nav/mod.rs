@@ -797,18 +797,8 @@ mod tests {
 
     #[test]
     fn the_expert_view_flag_parses_and_a_bad_one_is_refused() {
-        use clap::Parser;
-        let a = Cli::try_parse_from(["b", "--policy", "expert"]).unwrap();
-        assert_eq!(a.bench.expert_view, ExpertView::Truth);
-        let a = Cli::try_parse_from(["b", "--policy", "expert", "--expert-view", "observed"]).unwrap();
-        assert_eq!(a.bench.expert_view, ExpertView::Observed);
-        let Err(e) = Cli::try_parse_from(["b", "--policy", "expert", "--expert-view", "seen"]) else {
-            panic!("--expert-view seen was accepted")
-        };
-        let e = e.to_string();
-        assert!(
-            e.contains("--expert-view") && e.contains("seen") && e.contains("observed"),
-            "{e}"
-        );
+        crate::app::train::expert::check_the_expert_view_flag::<Cli>(&["b", "--policy", "expert"], |c| {
+            c.bench.expert_view
+        });
     }
 }

@@ -44,6 +44,27 @@ pub enum ExpertView {
     Observed,
 }
 
+/// Tests of a command with an `--expert-view` flag: truth by default, `observed` taken, and
+/// a bad name refused by the parser with the known names. `args` are the command's required
+/// arguments; `view` reads the flag from the parsed command.
+#[cfg(test)]
+pub(crate) fn check_the_expert_view_flag<P: clap::Parser>(args: &[&str], view: impl Fn(&P) -> ExpertView) {
+    let with = |extra: &[&str]| P::try_parse_from(args.iter().chain(extra));
+    assert_eq!(view(&with(&[]).unwrap()), ExpertView::Truth);
+    assert_eq!(
+        view(&with(&["--expert-view", "observed"]).unwrap()),
+        ExpertView::Observed
+    );
+    let Err(e) = with(&["--expert-view", "seen"]) else {
+        panic!("--expert-view seen was accepted")
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains("--expert-view") && e.contains("seen") && e.contains("observed"),
+        "{e}"
+    );
+}
+
 /// What the expert runs with: the configuration's tuning, the view and the camera's geometry.
 #[derive(Debug, Clone)]
 pub struct ExpertParams {

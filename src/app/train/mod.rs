@@ -642,17 +642,9 @@ mod tests {
 
     #[test]
     fn expert_view_is_truth_by_default_and_a_bad_one_is_refused_by_the_parser() {
-        use clap::Parser;
-        let a = Cli::try_parse_from(["t", "--out", "/nonexistent/m.safetensors"]).unwrap();
-        assert_eq!(a.train.expert_view, ExpertView::Truth);
-        let Err(e) = Cli::try_parse_from(["t", "--out", "/nonexistent/m.safetensors", "--expert-view", "seen"]) else {
-            panic!("--expert-view seen was accepted")
-        };
-        let e = e.to_string();
-        assert!(
-            e.contains("--expert-view") && e.contains("seen") && e.contains("observed"),
-            "{e}"
-        );
+        expert::check_the_expert_view_flag::<Cli>(&["t", "--out", "/nonexistent/m.safetensors"], |c| {
+            c.train.expert_view
+        });
     }
 
     #[test]
