@@ -171,11 +171,12 @@ fn sarl_runs_on_the_dpoom_camera_and_in_crowdnav_depth() {
 
 /// The shipped models (`dpoom train-rl`, see the README) navigate CrowdNav's circle crossing
 /// with CrowdNav's holonomic robot and perfect perception: the first 50 test cases, against
-/// the rates measured when they were committed (CADRL 0.94, session 11, CrowdNav's full
-/// schedule; SARL 0.94; a margin of three episodes for floating-point differences between CPUs).
+/// the rates measured when they were committed (both on CrowdNav's full schedule: CADRL 0.94,
+/// session 11; SARL 0.96, session 12; a margin of two or three episodes for floating-point
+/// differences between CPUs).
 #[test]
 fn shipped_models_navigate_crowdnav_circle_crossing() {
-    for (policy, min_success) in [("cadrl", 0.88), ("sarl", 0.88)] {
+    for (policy, min_success) in [("cadrl", 0.88), ("sarl", 0.92)] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("models/{policy}-crowdnav.safetensors"));
         let a = bench_args(policy, &path, "crowdnav-circle", 50);
         let (r, _) = run_suite(&Config::default(), &a).unwrap();
