@@ -396,11 +396,29 @@ pub fn run_one_with_view(
 
 /// Runs a whole suite and aggregates it.
 pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchReport, Vec<(Episode, EpisodeResult)>)> {
+    if !(args.platform_factor.is_finite() && args.platform_factor >= 0.0) {
+        anyhow::bail!(
+            "--platform-factor {} must be a non-negative number",
+            args.platform_factor
+        );
+    }
+    let perception = crowdnav::Perception::parse(&args.perception)?;
+    if crowdnav::Layout::from_suite(&args.suite).is_none()
+        && (args.holonomic || perception != crowdnav::Perception::Depth)
+    {
+        anyhow::bail!(
+            "--holonomic and --perception perfect exist only in the CrowdNav suites ({}); `{}` runs the DPoom robot with its camera",
+            crowdnav::CROWDNAV_SUITES.join(", "),
+            args.suite
+        );
+    }
+    // Loaded once for every seed.
+    let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
     let seeds = args.seeds.as_ref().map_or_else(|| vec![args.seed], |l| l.0.clone());
     let mut all = Vec::new();
     let mut per_seed = Vec::with_capacity(seeds.len());
     for &seed in &seeds {
-        let mut results = run_suite_seed(cfg, args, seed)?;
+        let mut results = run_suite_seed(cfg, args, &model, perception, seed)?;
         let one = aggregate(args, &results);
         per_seed.push(SeedOutcome {
             seed,
@@ -423,18 +441,16 @@ pub fn run_suite(cfg: &Config, args: &NavBenchArgs) -> anyhow::Result<(NavBenchR
 }
 
 /// One seed of [`run_suite`].
-fn run_suite_seed(cfg: &Config, args: &NavBenchArgs, seed: u64) -> anyhow::Result<Vec<(Episode, EpisodeResult)>> {
-    if !(args.platform_factor.is_finite() && args.platform_factor >= 0.0) {
-        anyhow::bail!(
-            "--platform-factor {} must be a non-negative number",
-            args.platform_factor
-        );
-    }
-    let perception = crowdnav::Perception::parse(&args.perception)?;
+fn run_suite_seed(
+    cfg: &Config,
+    args: &NavBenchArgs,
+    model: &PolicyModel,
+    perception: crowdnav::Perception,
+    seed: u64,
+) -> anyhow::Result<Vec<(Episode, EpisodeResult)>> {
     if crowdnav::Layout::from_suite(&args.suite).is_some() {
-        let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
         let value_policy;
-        let policy = match (args.policy.as_str(), &model) {
+        let policy = match (args.policy.as_str(), model) {
             ("orca", _) => crowdnav::CrowdPolicy::Orca,
             (_, PolicyModel::Value(net)) => {
                 value_policy = ValuePolicy::new((**net).clone(), crowdnav::CrowdNavParams::default().robot_v_pref_mps);
@@ -455,24 +471,16 @@ fn run_suite_seed(cfg: &Config, args: &NavBenchArgs, seed: u64) -> anyhow::Resul
         )?;
         return Ok(results);
     }
-    if args.holonomic || perception != crowdnav::Perception::Depth {
-        anyhow::bail!(
-            "--holonomic and --perception perfect exist only in the CrowdNav suites ({}); `{}` runs the DPoom robot with its camera",
-            crowdnav::CROWDNAV_SUITES.join(", "),
-            args.suite
-        );
-    }
     let episodes = build_suite(&args.suite, seed, args.episodes, &args.data)?;
     let params = EpisodeParams {
         platform_factor: args.platform_factor,
         full_frames: args.full_frames,
         ..EpisodeParams::default()
     };
-    let model = load_policy_model(cfg, &args.policy, args.model.as_deref())?;
     let view = args.expert_view;
     let mut results = Vec::with_capacity(episodes.len());
     for ep in episodes {
-        let r = run_one_with_view(cfg, &args.policy, &model, &ep, &params, view)
+        let r = run_one_with_view(cfg, &args.policy, model, &ep, &params, view)
             .with_context(|| format!("episode {}", ep.name))?;
         results.push((ep, r));
     }
