@@ -509,6 +509,18 @@ pub struct RlReport {
     pub wall_s: f64,
 }
 
+impl RlReport {
+    fn of(run: RlRun, wall_s: f64, stopped_at: Option<usize>) -> Self {
+        Self {
+            wall_s,
+            net: run.net,
+            curve: run.curve,
+            evals: run.evals,
+            stopped_at,
+        }
+    }
+}
+
 /// How a run is steered from outside: where its resumable state goes and when to stop early.
 #[derive(Default)]
 pub struct Control<'a> {
@@ -616,17 +628,6 @@ pub fn train(
 
     // 2. Reinforcement learning.
     let policy = ValuePolicy::new(run.net.clone(), p.robot_v_pref_mps);
-    let mut recent: std::collections::VecDeque<Outcome> = run
-        .curve
-        .iter()
-        .filter(|r| r.phase == Phase::Rl)
-        .rev()
-        .take(100)
-        .map(|r| r.outcome)
-        .collect::<Vec<_>>()
-        .into_iter()
-        .rev()
-        .collect();
     while run.episodes_done < args.rl_episodes {
         let episode = run.episodes_done + 1;
         let frac = ((episode - 1) as f64 / args.epsilon_decay.max(1) as f64).min(1.0);
@@ -661,10 +662,6 @@ pub fn train(
             }
         }
         let loss = if done > 0 { sum / done as f64 } else { f64::NAN };
-        recent.push_back(r.outcome);
-        if recent.len() > 100 {
-            recent.pop_front();
-        }
         run.curve.push(CurveRow {
             phase: Phase::Rl,
             episode,
@@ -677,12 +674,10 @@ pub fn train(
             run.target.load_from(&run.net)?;
         }
         run.episodes_done = episode;
-        let rate = |o: Outcome| recent.iter().filter(|x| **x == o).count() as f64 / recent.len() as f64;
+        let (success, collision) = recent_rl_rates(&run.curve, 100);
         progress(&format!(
-            "rl: episode {episode}/{} eps {epsilon:.2} last-100 success {:.2} collision {:.2} loss {loss:.5}",
+            "rl: episode {episode}/{} eps {epsilon:.2} last-100 success {success:.2} collision {collision:.2} loss {loss:.5}",
             args.rl_episodes,
-            rate(Outcome::Success),
-            rate(Outcome::Collision)
         ));
         if args.eval_every > 0 && episode % args.eval_every == 0 && episode < args.rl_episodes {
             let e = evaluate(&policy, &p, args.eval_episodes, episode)?;
@@ -705,26 +700,29 @@ pub fn train(
             }
         }
         if stop && episode < args.rl_episodes {
-            return Ok(RlReport {
-                wall_s: wall(&run),
-                net: run.net,
-                curve: run.curve,
-                evals: run.evals,
-                stopped_at: Some(episode),
-            });
+            let wall_s = wall(&run);
+            return Ok(RlReport::of(run, wall_s, Some(episode)));
         }
     }
     if args.rl_episodes > 0 {
         run.evals
             .push(evaluate(&policy, &p, args.eval_episodes, args.rl_episodes)?);
     }
-    Ok(RlReport {
-        wall_s: wall(&run),
-        net: run.net,
-        curve: run.curve,
-        evals: run.evals,
-        stopped_at: None,
-    })
+    let wall_s = wall(&run);
+    Ok(RlReport::of(run, wall_s, None))
+}
+
+/// Success and collision rates over the last `n` RL episodes of `curve` (0 before the first).
+fn recent_rl_rates(curve: &[CurveRow], n: usize) -> (f64, f64) {
+    let last: Vec<Outcome> = curve
+        .iter()
+        .rev()
+        .filter(|r| r.phase == Phase::Rl)
+        .take(n)
+        .map(|r| r.outcome)
+        .collect();
+    let rate = |o: Outcome| last.iter().filter(|x| **x == o).count() as f64 / last.len().max(1) as f64;
+    (rate(Outcome::Success), rate(Outcome::Collision))
 }
 
 /// 1. Imitation of ORCA: the start of a run, up to its first RL episode.
@@ -1010,6 +1008,29 @@ pub fn run(args: &TrainRlArgs, _cfg: &Config) -> anyhow::Result<()> {
 mod tests {
     use super::*;
     use crate::nav::policy::value::{HumanState, SelfState};
+
+    #[test]
+    fn the_progress_rates_are_over_the_last_rl_episodes_only() {
+        let row = |phase: Phase, outcome: Outcome| CurveRow {
+            phase,
+            episode: 1,
+            epsilon: 0.1,
+            outcome,
+            time_s: 1.0,
+            loss: 0.0,
+        };
+        let mut curve = vec![row(Phase::Il, Outcome::Collision); 5];
+        assert_eq!(recent_rl_rates(&curve, 100), (0.0, 0.0));
+        curve.extend([
+            row(Phase::Rl, Outcome::Collision),
+            row(Phase::Rl, Outcome::Success),
+            row(Phase::Rl, Outcome::Timeout),
+            row(Phase::Rl, Outcome::Success),
+        ]);
+        // Imitation rows never count, and only the last `n` RL episodes do.
+        assert_eq!(recent_rl_rates(&curve, 100), (0.5, 0.25));
+        assert_eq!(recent_rl_rates(&curve, 3), (2.0 / 3.0, 0.0));
+    }
 
     fn meta(kind: Kind) -> ValueMeta {
         ValueMeta::crowdnav(kind, "test")
