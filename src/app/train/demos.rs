@@ -57,6 +57,27 @@ pub struct Sample {
 }
 
 impl Demo {
+    /// The demonstration mirrored left to right ([`Step::mirrored`], labels' turn rates
+    /// negated); `None` for the original layout.
+    pub fn mirrored(&self) -> Option<Demo> {
+        let rows = self
+            .rows
+            .iter()
+            .map(|r| {
+                Some(DemoRow {
+                    step: r.step.mirrored(self.layout)?,
+                    label: [r.label[0], -r.label[1]],
+                })
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(Demo {
+            path: self.path.clone(),
+            layout: self.layout,
+            rows,
+            label_next_row: self.label_next_row,
+        })
+    }
+
     /// The labelled windows of this file for `spec` (which must have the file's layout).
     pub fn windows(&self, spec: &LayoutSpec) -> anyhow::Result<Vec<Sample>> {
         if spec.layout != self.layout {
@@ -588,6 +609,59 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("p.csv") && e.contains("seen_"), "{e}");
+    }
+
+    #[test]
+    fn a_mirrored_demonstration_is_the_one_recorded_in_the_mirrored_world() {
+        use crate::nav::policy::il::MemorySpec;
+        let mem = MemorySpec {
+            sector_edges_rad: vec![0.0, 1.0, 2.0],
+            ..MemorySpec::default()
+        };
+        let spec = LayoutSpec::native_memory(2, 3, mem);
+        // The same three decisions, recorded in a world and in its mirror image: an obstacle
+        // ahead-left and one beside the robot on the left, the goal ahead-left, turning left.
+        let record = |side: f64| {
+            let mut w = NativeDemoWriter::new(3, spec.sectors());
+            for i in 0..3 {
+                let near = 0.3 + 0.1 * i as f64;
+                let (seen, sectors) = if side > 0.0 {
+                    ([3.0, near, 1.0], [1.5, 0.8, 1.2, 1.5])
+                } else {
+                    ([1.0, near, 3.0], [1.2, 1.5, 1.5, 0.8])
+                };
+                w.push(&NativeRow {
+                    t_s: i as f64 * 0.1,
+                    goal_in_robot: Point2::new(2.0, side * 0.5),
+                    cmd: VelocityCommand::new(0.1, side * (0.05 + 0.01 * i as f64)),
+                    label: VelocityCommand::new(0.2, side * 0.1),
+                    ranges_m: &[3.0, 3.0, 3.0],
+                    seen_m: &seen,
+                    sectors_m: &sectors,
+                });
+            }
+            parse_demo(w.text(), Path::new("m.csv"), Some(&spec)).unwrap()
+        };
+        let (world, mirror_world) = (record(1.0), record(-1.0));
+        let mirrored = world.mirrored().unwrap().windows(&spec).unwrap();
+        let expected = mirror_world.windows(&spec).unwrap();
+        assert_eq!(mirrored.len(), expected.len());
+        for (a, b) in mirrored.iter().zip(&expected) {
+            assert_eq!(a.x, b.x);
+            assert_eq!(a.y, b.y);
+        }
+        assert_ne!(world.windows(&spec).unwrap()[0].x, expected[0].x);
+        // Mirroring twice gives the demonstration back.
+        let twice = world.mirrored().unwrap().mirrored().unwrap().windows(&spec).unwrap();
+        assert_eq!(twice[1].x, world.windows(&spec).unwrap()[1].x);
+        // The original layout's state is in the world frame: no mirror image.
+        let original = Demo {
+            path: PathBuf::from("d3_s3.csv"),
+            layout: InputLayout::OriginalGazebo,
+            rows: world.rows.clone(),
+            label_next_row: true,
+        };
+        assert!(original.mirrored().is_none());
     }
 
     #[test]

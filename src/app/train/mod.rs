@@ -88,6 +88,13 @@ pub struct TrainArgs {
     pub near_m: f64,
     #[arg(long, default_value_t = 1)]
     pub near_repeat: usize,
+    /// Also train on every training demonstration mirrored left to right (lanes reversed,
+    /// side sectors swapped, turn rates and the goal bearing negated; validation is never
+    /// mirrored). The task is symmetric, and a network trained without it can lean to one side:
+    /// driving straight at a box, the session-12 model turned 0.005 rad/s left where MORP-RB
+    /// held 0.001, and then went round the box the other way than its teacher would have.
+    #[arg(long)]
+    pub mirror: bool,
     /// Epochs of retraining per DAgger iteration (cap; early stopping applies).
     #[arg(long, default_value_t = 60)]
     pub dagger_epochs: usize,
@@ -192,6 +199,7 @@ fn split(
     val_files: &[PathBuf],
     spec: &LayoutSpec,
     near: NearOversample,
+    mirror: bool,
 ) -> anyhow::Result<(Vec<Sample>, Vec<Sample>, usize)> {
     let (mut train, mut val) = (Vec::new(), Vec::new());
     let mut n_val = 0;
@@ -207,6 +215,12 @@ fn split(
             val.extend(w);
         } else {
             train.extend(w);
+            if mirror {
+                let m = d
+                    .mirrored()
+                    .with_context(|| format!("--mirror: {} holds original-layout rows", d.path.display()))?;
+                train.extend(m.windows(spec)?);
+            }
         }
     }
     let n_near = near.apply(&mut train);
@@ -496,7 +510,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             if args.dagger { ", DAgger" } else { "" }
         ),
     );
-    let (train, val, n_val) = split(&demos, &args.val_files, &spec, near)?;
+    let (train, val, n_val) = split(&demos, &args.val_files, &spec, near, args.mirror)?;
     if train.is_empty() {
         bail!(
             "the {} demonstration files give no training windows of {} steps (too short, or all held out)",
@@ -552,7 +566,7 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
             )?;
             eprintln!("{tag}: success rate of the mixed policy {rate:.2}");
             demos.extend(d);
-            let (train, val, _) = split(&demos, &args.val_files, &spec, near)?;
+            let (train, val, _) = split(&demos, &args.val_files, &spec, near, args.mirror)?;
             let p = FitParams {
                 max_epochs: args.dagger_epochs,
                 ..params.clone()
@@ -665,6 +679,42 @@ mod tests {
         let mut t: Vec<Sample> = [0.3, 1.5].into_iter().map(sample).collect();
         NearOversample::OFF.apply(&mut t);
         assert_eq!(t.len(), 2);
+    }
+
+    #[test]
+    fn mirroring_doubles_the_training_windows_only() {
+        use crate::nav::policy::il::{InputLayout, Step};
+        let demo = |name: &str, layout: InputLayout| Demo {
+            path: PathBuf::from(name),
+            layout,
+            rows: (0..6)
+                .map(|i| demos::DemoRow {
+                    step: Step {
+                        dead_ends: vec![3.0, 0.5 + 0.1 * i as f32, 1.0],
+                        sectors: Vec::new(),
+                        command: [0.1, 0.2],
+                        state: [2.0, 0.3, 0.95],
+                    },
+                    label: [0.2, 0.3],
+                })
+                .collect(),
+            label_next_row: false,
+        };
+        let spec = LayoutSpec::native(2, 3);
+        let set = [demo("a.csv", InputLayout::Native), demo("b.csv", InputLayout::Native)];
+        let val = [PathBuf::from("b.csv")];
+        let (train, v, _) = split(&set, &val, &spec, NearOversample::OFF, false).unwrap();
+        let (mirrored, mv, _) = split(&set, &val, &spec, NearOversample::OFF, true).unwrap();
+        assert_eq!((train.len(), v.len()), (5, 5));
+        assert_eq!((mirrored.len(), mv.len()), (10, 5));
+        assert!(mv.iter().zip(&v).all(|(a, b)| a.x == b.x));
+        // The added windows turn the other way.
+        assert_eq!(mirrored[5].y, [0.2, -0.3]);
+        assert_eq!(mirrored[5].x[..3], [1.0, 0.5, 3.0]);
+        // Original-layout demonstrations cannot be mirrored; the error names the file.
+        let original = [demo("d3_s3.csv", InputLayout::OriginalGazebo)];
+        let e = split(&original, &[], &LayoutSpec::original(2), NearOversample::OFF, true).unwrap_err();
+        assert!(format!("{e:#}").contains("d3_s3.csv"), "{e:#}");
     }
 
     #[test]

@@ -319,6 +319,25 @@ pub struct Step {
     pub state: [f32; STATE_LEN],
 }
 
+impl Step {
+    /// The same step in a world mirrored left to right, for a native layout: lanes in reverse
+    /// order, the left and right side sectors swapped, the turn rate and the goal bearing's
+    /// sine negated. `None` for the original layout, whose state is in the world frame.
+    pub fn mirrored(&self, layout: InputLayout) -> Option<Step> {
+        if layout == InputLayout::OriginalGazebo {
+            return None;
+        }
+        let k = self.sectors.len() / 2;
+        let (left, right) = self.sectors.split_at(k);
+        Some(Step {
+            dead_ends: self.dead_ends.iter().rev().copied().collect(),
+            sectors: right.iter().chain(left).copied().collect(),
+            command: [self.command[0], -self.command[1]],
+            state: [self.state[0], -self.state[1], self.state[2]],
+        })
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LayoutError {
     #[error("the network reads {expected} history steps, got {got}")]
