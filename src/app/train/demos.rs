@@ -561,14 +561,18 @@ mod tests {
         assert!(parse_demo(w.text(), Path::new("n.csv"), Some(&LayoutSpec::native(4, 7))).is_err());
     }
 
+    /// A native-memory layout of 2 steps, 3 lanes and one side sector a side (edges 0, 1, 2 rad).
+    fn two_sector_spec() -> LayoutSpec {
+        let mem = crate::nav::policy::il::MemorySpec {
+            sector_edges_rad: vec![0.0, 1.0, 2.0],
+            ..crate::nav::policy::il::MemorySpec::default()
+        };
+        LayoutSpec::native_memory(2, 3, mem)
+    }
+
     #[test]
     fn native_memory_rows_read_the_memory_columns() {
-        use crate::nav::policy::il::MemorySpec;
-        let mem = MemorySpec {
-            sector_edges_rad: vec![0.0, 1.0, 2.0],
-            ..MemorySpec::default()
-        };
-        let spec = LayoutSpec::native_memory(2, 3, mem);
+        let spec = two_sector_spec();
         let mut w = NativeDemoWriter::new(3, spec.sectors());
         for i in 0..3 {
             w.push(&NativeRow {
@@ -613,12 +617,7 @@ mod tests {
 
     #[test]
     fn a_mirrored_demonstration_is_the_one_recorded_in_the_mirrored_world() {
-        use crate::nav::policy::il::MemorySpec;
-        let mem = MemorySpec {
-            sector_edges_rad: vec![0.0, 1.0, 2.0],
-            ..MemorySpec::default()
-        };
-        let spec = LayoutSpec::native_memory(2, 3, mem);
+        let spec = two_sector_spec();
         // The same three decisions, recorded in a world and in its mirror image: an obstacle
         // ahead-left and one beside the robot on the left, the goal ahead-left, turning left.
         let record = |side: f64| {

@@ -684,13 +684,17 @@ mod tests {
     #[test]
     fn mirroring_doubles_the_training_windows_only() {
         use crate::nav::policy::il::{InputLayout, Step};
-        let demo = |name: &str, layout: InputLayout| Demo {
+        let demo = |name: &str, layout: InputLayout, lanes: usize| Demo {
             path: PathBuf::from(name),
             layout,
             rows: (0..6)
                 .map(|i| demos::DemoRow {
                     step: Step {
-                        dead_ends: vec![3.0, 0.5 + 0.1 * i as f32, 1.0],
+                        dead_ends: [3.0, 0.5 + 0.1 * i as f32]
+                            .into_iter()
+                            .chain(std::iter::repeat(1.0))
+                            .take(lanes)
+                            .collect(),
                         sectors: Vec::new(),
                         command: [0.1, 0.2],
                         state: [2.0, 0.3, 0.95],
@@ -701,7 +705,10 @@ mod tests {
             label_next_row: false,
         };
         let spec = LayoutSpec::native(2, 3);
-        let set = [demo("a.csv", InputLayout::Native), demo("b.csv", InputLayout::Native)];
+        let set = [
+            demo("a.csv", InputLayout::Native, 3),
+            demo("b.csv", InputLayout::Native, 3),
+        ];
         let val = [PathBuf::from("b.csv")];
         let (train, v, _) = split(&set, &val, &spec, NearOversample::OFF, false).unwrap();
         let (mirrored, mv, _) = split(&set, &val, &spec, NearOversample::OFF, true).unwrap();
@@ -711,10 +718,20 @@ mod tests {
         // The added windows turn the other way.
         assert_eq!(mirrored[5].y, [0.2, -0.3]);
         assert_eq!(mirrored[5].x[..3], [1.0, 0.5, 3.0]);
-        // Original-layout demonstrations cannot be mirrored; the error names the file.
-        let original = [demo("d3_s3.csv", InputLayout::OriginalGazebo)];
-        let e = split(&original, &[], &LayoutSpec::original(2), NearOversample::OFF, true).unwrap_err();
-        assert!(format!("{e:#}").contains("d3_s3.csv"), "{e:#}");
+        // Original-layout demonstrations (7 lanes, which they train on unmirrored) cannot be
+        // mirrored; the error names the flag and the file.
+        let original = [demo("d3_s3.csv", InputLayout::OriginalGazebo, 7)];
+        let spec = LayoutSpec::original(2);
+        assert_eq!(
+            split(&original, &[], &spec, NearOversample::OFF, false)
+                .unwrap()
+                .0
+                .len(),
+            5
+        );
+        let e = split(&original, &[], &spec, NearOversample::OFF, true).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(e.contains("--mirror") && e.contains("d3_s3.csv"), "{e}");
     }
 
     #[test]
