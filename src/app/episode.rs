@@ -70,6 +70,11 @@ pub struct EpisodeParams {
     /// Render whole depth frames even when the controller reads only a fixed pixel set
     /// ([`Controller::depth_pixels`]); slower, and adds the error model's neighbourhood effects.
     pub full_frames: bool,
+    /// Every decision takes this long in simulated time, seconds, instead of its measured
+    /// compute time times `platform_factor`: a run then repeats exactly, whatever else the
+    /// machine is doing (training rollouts), but no longer shows this controller's cost.
+    #[serde(default)]
+    pub fixed_latency_s: Option<f64>,
 }
 
 impl Default for EpisodeParams {
@@ -80,6 +85,7 @@ impl Default for EpisodeParams {
             platform_factor: 4.0,
             stop_on_collision: true,
             full_frames: false,
+            fixed_latency_s: None,
         }
     }
 }
@@ -200,7 +206,7 @@ pub fn run_episode(
                 let cmd = controller.decide(&frame, &state);
                 let dt = t0.elapsed().as_secs_f64();
                 compute_s.push(dt);
-                let latency = dt * params.platform_factor;
+                let latency = params.fixed_latency_s.unwrap_or(dt * params.platform_factor);
                 busy_until_s = now + latency;
                 if latency <= 0.0 {
                     let _ = sim.command(cmd);

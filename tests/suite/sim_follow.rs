@@ -76,6 +76,7 @@ fn drives_around_corners_to_the_goal_without_collision() {
         platform_factor: 0.0,
         stop_on_collision: true,
         full_frames: false,
+        fixed_latency_s: None,
     };
     let r = run_episode(&mut sim, &mut stack, Some(goal), &params);
     eprintln!(

@@ -29,6 +29,11 @@ use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 use super::demos::{NativeDemoWriter, NativeRow};
 use super::expert::{ExpertView, PrivilegedExpert};
 
+/// A person slower than this, m/s, counts as standing for `Labels::expert_people_m`: MORP-RB
+/// passes a standing person like any obstacle, and handing it to the expert had the two
+/// policies undo each other's turns beside people waiting at their targets until the timeout.
+pub const MOVING_MPS: f64 = 0.05;
+
 /// Who labels the states a rollout visits.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Labels {
@@ -42,6 +47,10 @@ pub struct Labels {
     /// The labelling RB's `blocked_range_m` instead of the configuration's: a teacher that
     /// turns away earlier leaves the student margin for its own errors.
     pub rb_blocked_range_m: Option<f64>,
+    /// States where a moving person ([`MOVING_MPS`]) the expert plans on (by its `view`) is
+    /// nearer than this to the robot's footprint, meters, keep the expert's label where MORP-RB would label them: RB
+    /// sees a person only as lane dead-ends, the expert plans on the person's motion. 0: never.
+    pub expert_people_m: f64,
 }
 
 impl Labels {
@@ -61,11 +70,15 @@ impl Labels {
 struct LabelCell {
     t_s: f64,
     label: VelocityCommand,
+    /// The expert's distance to the nearest person it knows, meters.
+    people_m: f64,
     writer: NativeDemoWriter,
     student_steps: u64,
     expert_steps: u64,
     /// Rows labelled by MORP-RB.
     rb_labels: u64,
+    /// Rows MORP-RB would have labelled but the expert kept, a person being near.
+    people_labels: u64,
 }
 
 /// The local policy of a rollout: records (state, expert label), executes expert or student.
@@ -77,8 +90,9 @@ struct LabellingPolicy {
     cell: Arc<Mutex<LabelCell>>,
     /// What a native-memory student sees, recorded whoever drives.
     memory: Option<(MemorySpec, MemoryInput)>,
-    /// MORP-RB labels the states nearer than this to an obstacle (`Labels::rb_near_m`).
-    rb: Option<(MorpRb, f64)>,
+    /// MORP-RB labels the states nearer than `Labels::rb_near_m` to an obstacle, except those
+    /// nearer than `Labels::expert_people_m` to a person.
+    rb: Option<(MorpRb, Labels)>,
 }
 
 impl LocalPolicy for LabellingPolicy {
@@ -100,14 +114,18 @@ impl LocalPolicy for LabellingPolicy {
             }
             None => (&[], &[]),
         };
-        if let Some((rb, near_m)) = &mut self.rb {
+        if let Some((rb, labels)) = &mut self.rb {
             // RB decides every step, so its memory and hysteresis follow the whole run.
             let rb_cmd = rb.decide(input);
             let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
             let clearance_m = super::demos::nearest_finite_m(lanes_m.iter().chain(sectors_m).copied());
-            if clearance_m < *near_m {
-                label = rb_cmd;
-                cell.rb_labels += 1;
+            if clearance_m < labels.rb_near_m {
+                if cell.people_m < labels.expert_people_m {
+                    cell.people_labels += 1;
+                } else {
+                    label = rb_cmd;
+                    cell.rb_labels += 1;
+                }
             }
         }
         cell.writer.push(&NativeRow {
@@ -163,6 +181,7 @@ impl Controller for RolloutController {
         if let Ok(mut c) = self.cell.lock() {
             c.t_s = sim.now_s();
             c.label = label;
+            c.people_m = self.expert.moving_people_clearance_m(MOVING_MPS);
         }
     }
 
@@ -187,6 +206,8 @@ pub struct Rollout {
     pub expert_steps: u64,
     /// Rows labelled by MORP-RB (`Labels::rb_near_m`).
     pub rb_labels: u64,
+    /// Rows left to the expert for a person nearer than `Labels::expert_people_m`.
+    pub people_labels: u64,
 }
 
 /// Runs one labelled episode. `student` drives with probability `1 - beta` (with no student the
@@ -207,10 +228,12 @@ pub fn rollout(
     let cell = Arc::new(Mutex::new(LabelCell {
         t_s: 0.0,
         label: VelocityCommand::STOP,
+        people_m: f64::INFINITY,
         writer: NativeDemoWriter::new(cfg.morp.lanes, record.sectors()),
         student_steps: 0,
         expert_steps: 0,
         rb_labels: 0,
+        people_labels: 0,
     }));
     let student = student
         .map(|net| MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes))
@@ -227,10 +250,7 @@ pub fn rollout(
             .filter(|_| record.sectors() > 0)
             .map(|m| (m, MemoryInput::default())),
         rb: if labels.rb_near_m > 0.0 {
-            Some((
-                MorpRb::new(labels.rb_params(&cfg)?, cfg.robot.clone())?,
-                labels.rb_near_m,
-            ))
+            Some((MorpRb::new(labels.rb_params(&cfg)?, cfg.robot.clone())?, *labels))
         } else {
             None
         },
@@ -264,6 +284,7 @@ pub fn rollout(
         student_steps: cell.student_steps,
         expert_steps: cell.expert_steps,
         rb_labels: cell.rb_labels,
+        people_labels: cell.people_labels,
     })
 }
 
@@ -339,6 +360,64 @@ mod tests {
     }
 
     #[test]
+    fn a_fixed_latency_paces_a_rollout_and_it_repeats_exactly() {
+        let cfg = Config::default();
+        let eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
+        let spec = LayoutSpec::native(1, cfg.morp.lanes);
+        let run = |fixed_latency_s| {
+            let params = EpisodeParams {
+                fixed_latency_s,
+                max_time_s: 20.0,
+                ..EpisodeParams::default()
+            };
+            rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &Labels::default()).unwrap()
+        };
+        let rate = |r: &Rollout| r.demo.rows() as f64 / r.result.sim_s;
+        // 50 ms a decision: the controller is still busy when the next 30 Hz frame comes, so
+        // it takes every second one (15 Hz), whatever this machine measured.
+        let slow = run(Some(0.05));
+        assert!((14.0..16.0).contains(&rate(&slow)), "{} Hz", rate(&slow));
+        assert_eq!(slow.demo.text(), run(Some(0.05)).demo.text());
+        // No delay: every frame.
+        let instant = run(Some(0.0));
+        assert!(rate(&instant) > 28.0, "{} Hz", rate(&instant));
+    }
+
+    #[test]
+    fn the_expert_keeps_its_labels_near_people_when_asked() {
+        let cfg = Config::default();
+        let eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
+        let params = EpisodeParams {
+            platform_factor: 0.0,
+            ..EpisodeParams::default()
+        };
+        let spec = LayoutSpec::native_memory(1, cfg.morp.lanes, MemorySpec::default());
+        let run = |expert_people_m: f64| {
+            let labels = Labels {
+                rb_near_m: 100.0,
+                expert_people_m,
+                ..Labels::default()
+            };
+            rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap()
+        };
+        // Off: RB labels everything.
+        let off = run(0.0);
+        assert_eq!((off.rb_labels as usize, off.people_labels), (off.demo.rows(), 0));
+        // Every moving person is nearer than 1 km: the expert labels while people walk, RB before
+        // they set off (they start once the robot is near enough to its goal) and after they stop.
+        let all = run(1000.0);
+        assert!(
+            all.people_labels > 0 && all.rb_labels > 0,
+            "{} by the expert, {} by RB",
+            all.people_labels,
+            all.rb_labels
+        );
+        assert_eq!((all.people_labels + all.rb_labels) as usize, all.demo.rows());
+        // The expert's labels were the ones executed there: the run is not RB's.
+        assert_ne!(all.demo.text(), off.demo.text());
+    }
+
+    #[test]
     fn morp_rb_labels_the_states_near_obstacles_when_asked() {
         let cfg = Config::default();
         let mut eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
@@ -363,6 +442,7 @@ mod tests {
             view: ExpertView::Observed,
             rb_near_m: 1.0,
             rb_blocked_range_m: None,
+            expert_people_m: 0.0,
         };
         let r = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap();
         assert!(
