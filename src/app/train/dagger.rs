@@ -29,11 +29,6 @@ use crate::nav::policy::{limit_command, LocalPolicy, PolicyInput};
 use super::demos::{NativeDemoWriter, NativeRow};
 use super::expert::{ExpertView, PrivilegedExpert};
 
-/// A person slower than this, m/s, counts as standing for `Labels::expert_people_m`: MORP-RB
-/// passes a standing person like any obstacle, and handing it to the expert had the two
-/// policies undo each other's turns beside people waiting at their targets until the timeout.
-pub const MOVING_MPS: f64 = 0.05;
-
 /// Who labels the states a rollout visits.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Labels {
@@ -47,10 +42,6 @@ pub struct Labels {
     /// The labelling RB's `blocked_range_m` instead of the configuration's: a teacher that
     /// turns away earlier leaves the student margin for its own errors.
     pub rb_blocked_range_m: Option<f64>,
-    /// States where a moving person ([`MOVING_MPS`]) the expert plans on (by its `view`) is
-    /// nearer than this to the robot's footprint, meters, keep the expert's label where MORP-RB would label them: RB
-    /// sees a person only as lane dead-ends, the expert plans on the person's motion. 0: never.
-    pub expert_people_m: f64,
 }
 
 impl Labels {
@@ -70,15 +61,11 @@ impl Labels {
 struct LabelCell {
     t_s: f64,
     label: VelocityCommand,
-    /// The expert's distance to the nearest person it knows, meters.
-    people_m: f64,
     writer: NativeDemoWriter,
     student_steps: u64,
     expert_steps: u64,
     /// Rows labelled by MORP-RB.
     rb_labels: u64,
-    /// Rows MORP-RB would have labelled but the expert kept, a person being near.
-    people_labels: u64,
 }
 
 /// The local policy of a rollout: records (state, expert label), executes expert or student.
@@ -90,9 +77,8 @@ struct LabellingPolicy {
     cell: Arc<Mutex<LabelCell>>,
     /// What a native-memory student sees, recorded whoever drives.
     memory: Option<(MemorySpec, MemoryInput)>,
-    /// MORP-RB labels the states nearer than `Labels::rb_near_m` to an obstacle, except those
-    /// nearer than `Labels::expert_people_m` to a person.
-    rb: Option<(MorpRb, Labels)>,
+    /// MORP-RB labels the states nearer than this to an obstacle (`Labels::rb_near_m`).
+    rb: Option<(MorpRb, f64)>,
 }
 
 impl LocalPolicy for LabellingPolicy {
@@ -114,7 +100,7 @@ impl LocalPolicy for LabellingPolicy {
             }
             None => (&[], &[]),
         };
-        if let Some((rb, labels)) = &mut self.rb {
+        if let Some((rb, near_m)) = &mut self.rb {
             // RB decides every step, so its memory and hysteresis follow the whole run. Its
             // label is what it wants, before the acceleration limits: limited from the command
             // in effect, a student rotating the wrong way at full rate was labelled to rotate
@@ -123,13 +109,9 @@ impl LocalPolicy for LabellingPolicy {
             let rb_cmd = rb.wanted(input);
             let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
             let clearance_m = super::demos::nearest_finite_m(lanes_m.iter().chain(sectors_m).copied());
-            if clearance_m < labels.rb_near_m {
-                if cell.people_m < labels.expert_people_m {
-                    cell.people_labels += 1;
-                } else {
-                    label = rb_cmd;
-                    cell.rb_labels += 1;
-                }
+            if clearance_m < *near_m {
+                label = rb_cmd;
+                cell.rb_labels += 1;
             }
         }
         cell.writer.push(&NativeRow {
@@ -185,7 +167,6 @@ impl Controller for RolloutController {
         if let Ok(mut c) = self.cell.lock() {
             c.t_s = sim.now_s();
             c.label = label;
-            c.people_m = self.expert.moving_people_clearance_m(MOVING_MPS);
         }
     }
 
@@ -210,8 +191,6 @@ pub struct Rollout {
     pub expert_steps: u64,
     /// Rows labelled by MORP-RB (`Labels::rb_near_m`).
     pub rb_labels: u64,
-    /// Rows left to the expert for a person nearer than `Labels::expert_people_m`.
-    pub people_labels: u64,
 }
 
 /// Runs one labelled episode. `student` drives with probability `1 - beta` (with no student the
@@ -232,12 +211,10 @@ pub fn rollout(
     let cell = Arc::new(Mutex::new(LabelCell {
         t_s: 0.0,
         label: VelocityCommand::STOP,
-        people_m: f64::INFINITY,
         writer: NativeDemoWriter::new(cfg.morp.lanes, record.sectors()),
         student_steps: 0,
         expert_steps: 0,
         rb_labels: 0,
-        people_labels: 0,
     }));
     let student = student
         .map(|net| MorpIl::new(net.clone(), cfg.robot.clone(), cfg.morp.lanes))
@@ -254,7 +231,10 @@ pub fn rollout(
             .filter(|_| record.sectors() > 0)
             .map(|m| (m, MemoryInput::default())),
         rb: if labels.rb_near_m > 0.0 {
-            Some((MorpRb::new(labels.rb_params(&cfg)?, cfg.robot.clone())?, *labels))
+            Some((
+                MorpRb::new(labels.rb_params(&cfg)?, cfg.robot.clone())?,
+                labels.rb_near_m,
+            ))
         } else {
             None
         },
@@ -288,7 +268,6 @@ pub fn rollout(
         student_steps: cell.student_steps,
         expert_steps: cell.expert_steps,
         rb_labels: cell.rb_labels,
-        people_labels: cell.people_labels,
     })
 }
 
@@ -392,12 +371,10 @@ mod tests {
         let cell = Arc::new(Mutex::new(LabelCell {
             t_s: 0.0,
             label: VelocityCommand::STOP,
-            people_m: f64::INFINITY,
             writer: NativeDemoWriter::new(7, 0),
             student_steps: 0,
             expert_steps: 0,
             rb_labels: 0,
-            people_labels: 0,
         }));
         let labels = Labels {
             rb_near_m: 100.0,
@@ -410,7 +387,10 @@ mod tests {
             robot: cfg.robot.clone(),
             cell: cell.clone(),
             memory: None,
-            rb: Some((MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).unwrap(), labels)),
+            rb: Some((
+                MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).unwrap(),
+                labels.rb_near_m,
+            )),
         };
         // The student was rotating right at full rate.
         let spinning_right = VelocityCommand::new(0.0, -cfg.rb.turn_radps);
@@ -456,40 +436,6 @@ mod tests {
     }
 
     #[test]
-    fn the_expert_keeps_its_labels_near_people_when_asked() {
-        let cfg = Config::default();
-        let eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
-        let params = EpisodeParams {
-            platform_factor: 0.0,
-            ..EpisodeParams::default()
-        };
-        let spec = LayoutSpec::native_memory(1, cfg.morp.lanes, MemorySpec::default());
-        let run = |expert_people_m: f64| {
-            let labels = Labels {
-                rb_near_m: 100.0,
-                expert_people_m,
-                ..Labels::default()
-            };
-            rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap()
-        };
-        // Off: RB labels everything.
-        let off = run(0.0);
-        assert_eq!((off.rb_labels as usize, off.people_labels), (off.demo.rows(), 0));
-        // Every moving person is nearer than 1 km: the expert labels while people walk, RB before
-        // they set off (they start once the robot is near enough to its goal) and after they stop.
-        let all = run(1000.0);
-        assert!(
-            all.people_labels > 0 && all.rb_labels > 0,
-            "{} by the expert, {} by RB",
-            all.people_labels,
-            all.rb_labels
-        );
-        assert_eq!((all.people_labels + all.rb_labels) as usize, all.demo.rows());
-        // The expert's labels were the ones executed there: the run is not RB's.
-        assert_ne!(all.demo.text(), off.demo.text());
-    }
-
-    #[test]
     fn morp_rb_labels_the_states_near_obstacles_when_asked() {
         let cfg = Config::default();
         let mut eps = build_suite("paper-dynamic", 7, Some(1), Path::new("../shared/data")).unwrap();
@@ -514,7 +460,6 @@ mod tests {
             view: ExpertView::Observed,
             rb_near_m: 1.0,
             rb_blocked_range_m: None,
-            expert_people_m: 0.0,
         };
         let r = rollout(&cfg, &eps[0], None, 1.0, &params, &spec, &labels).unwrap();
         assert!(

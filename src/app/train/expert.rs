@@ -475,19 +475,6 @@ impl PrivilegedExpert {
         self.people.len()
     }
 
-    /// The distance from the robot's footprint to the nearest person it plans on that moves
-    /// faster than `min_speed_mps`, meters (infinite with none).
-    pub fn moving_people_clearance_m(&self, min_speed_mps: f64) -> f64 {
-        let moving: Vec<Cylinder> = self
-            .people
-            .iter()
-            .zip(&self.people_velocity)
-            .filter(|(_, v)| v.norm() > min_speed_mps)
-            .map(|(p, _)| *p)
-            .collect();
-        clearance_to_people_m(&moving, self.pose, &self.footprint)
-    }
-
     /// The expert's command for the observed state.
     pub fn label(&self) -> VelocityCommand {
         let p = &self.params.tuning;
@@ -651,43 +638,6 @@ mod tests {
         let c = e.label();
         // Straight ahead at full speed would meet the person within a second.
         assert!(!(c.linear_mps > 0.2 && c.angular_radps.abs() < 0.1), "{c:?}");
-    }
-
-    #[test]
-    fn only_moving_people_it_knows_count_as_near() {
-        let robot = RobotConfig::default();
-        let new = |params| {
-            PrivilegedExpert::new(
-                &World::empty("o"),
-                Pose2::IDENTITY,
-                Point2::new(5.0, 0.0),
-                &robot,
-                params,
-            )
-        };
-        let person = |x_m: f64| Cylinder {
-            x_m,
-            y_m: 0.0,
-            radius_m: 0.2,
-            height_m: 1.7,
-        };
-        let fp = Footprint::from_config(&robot);
-        // Ahead of the footprint's front edge by 0.7 m, walking; 3 m ahead, standing.
-        let front_m = fp.offset_x_m + fp.length_m / 2.0;
-        let people = [person(front_m + 0.9), person(3.0)];
-        let mut e = new(ExpertParams::default());
-        e.observe_parts(Pose2::IDENTITY, &people, &[Vector2::new(-0.5, 0.0), Vector2::zeros()]);
-        assert!((e.moving_people_clearance_m(0.05) - 0.7).abs() < 1e-9);
-        // The near one stopped, the far one walking: the far one counts.
-        e.observe_parts(Pose2::IDENTITY, &people, &[Vector2::zeros(), Vector2::new(0.0, 0.3)]);
-        let far_m = 3.0 - 0.2 - front_m;
-        assert!((e.moving_people_clearance_m(0.05) - far_m).abs() < 1e-9);
-        // Nobody moving, or (observed view) the walker behind, never in view: none.
-        e.observe_parts(Pose2::IDENTITY, &people, &[Vector2::zeros(), Vector2::zeros()]);
-        assert_eq!(e.moving_people_clearance_m(0.05), f64::INFINITY);
-        let mut o = new(observed());
-        o.observe_parts_at(0.0, Pose2::IDENTITY, &[person(-1.0)], &[Vector2::new(0.5, 0.0)]);
-        assert_eq!(o.moving_people_clearance_m(0.05), f64::INFINITY);
     }
 
     fn observed() -> ExpertParams {

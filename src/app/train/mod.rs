@@ -139,11 +139,6 @@ pub struct TrainArgs {
     /// earlier than the RB it is compared with leaves margin for the student's own errors.
     #[arg(long, value_name = "M")]
     pub rb_labels_blocked_range_m: Option<f64>,
-    /// With `--rb-labels-near-m`: states where a moving person the expert plans on (by
-    /// `--expert-view`) is nearer than this to the robot's footprint (meters; 0 = off) keep the
-    /// expert's label. RB sees a person only as lane dead-ends; the expert plans on its motion.
-    #[arg(long, default_value_t = 0.0, value_name = "M")]
-    pub expert_labels_people_m: f64,
     /// How long every decision of a rollout takes in simulated time, milliseconds. Fixed, so a
     /// run repeats exactly (the benchmark instead takes the measured compute time times its
     /// platform factor, which moves with the machine's load). The default is about 4 times a
@@ -391,12 +386,11 @@ fn rollouts_as_demos(
     let rs = dagger::rollouts(cfg, episodes, student, beta, params, jobs, spec, labels, &|_, r| {
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         eprintln!(
-            "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states ({} by MORP-RB, {} by the expert for a person near)",
+            "{tag}: rollout {k}/{total}: {:?} after {:.1} s, {} labelled states ({} by MORP-RB)",
             r.result.outcome,
             r.result.sim_s,
             r.demo.rows(),
-            r.rb_labels,
-            r.people_labels
+            r.rb_labels
         );
     })?;
     let successes = rs.iter().filter(|r| r.result.outcome == Outcome::Success).count();
@@ -449,17 +443,10 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         view: args.expert_view,
         rb_near_m: args.rb_labels_near_m,
         rb_blocked_range_m: args.rb_labels_blocked_range_m,
-        expert_people_m: args.expert_labels_people_m,
     };
     labels.rb_params(cfg).context("--rb-labels-blocked-range-m")?;
     if !(labels.rb_near_m.is_finite() && labels.rb_near_m >= 0.0) {
         bail!("--rb-labels-near-m {} must be a distance >= 0", labels.rb_near_m);
-    }
-    if !(labels.expert_people_m.is_finite() && labels.expert_people_m >= 0.0) {
-        bail!(
-            "--expert-labels-people-m {} must be a distance >= 0",
-            labels.expert_people_m
-        );
     }
     if !(args.latency_ms.is_finite() && (0.0..=1000.0).contains(&args.latency_ms)) {
         bail!("--latency-ms {} must be between 0 and 1000", args.latency_ms);
@@ -468,13 +455,6 @@ pub fn run(args: &TrainArgs, cfg: &Config) -> anyhow::Result<()> {
         fixed_latency_s: Some(args.latency_ms / 1000.0),
         ..EpisodeParams::default()
     };
-    if labels.expert_people_m > 0.0 && labels.rb_near_m == 0.0 {
-        bail!(
-            "--expert-labels-people-m {} keeps the expert's label where MORP-RB would label, so it \
-             needs --rb-labels-near-m",
-            labels.expert_people_m
-        );
-    }
     let near = NearOversample {
         near_m: args.near_m as f32,
         repeat: args.near_repeat,
