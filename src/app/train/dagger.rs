@@ -101,12 +101,11 @@ impl LocalPolicy for LabellingPolicy {
             None => (&[], &[]),
         };
         if let Some((rb, near_m)) = &mut self.rb {
-            // RB decides every step, so its memory and hysteresis follow the whole run. Its
-            // label is what it wants, before the acceleration limits: limited from the command
-            // in effect, a student rotating the wrong way at full rate was labelled to rotate
-            // that way a little slower, and learnt to dither beside boxes (paper-static seed 14
-            // world 5). The student's own command is limited the same way when it drives.
-            let rb_cmd = rb.wanted(input);
+            // RB decides every step, so its memory and hysteresis follow the whole run. Its label
+            // is its command after the robot's acceleration limits, from the command in effect:
+            // labelling what it wants before them (a full reversal where the limit allows a step)
+            // gave students of 0.894 and 0.865 on paper-static against 0.904-0.919 (session 14).
+            let rb_cmd = rb.decide(input);
             let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
             let clearance_m = super::demos::nearest_finite_m(lanes_m.iter().chain(sectors_m).copied());
             if clearance_m < *near_m {
@@ -340,75 +339,6 @@ mod tests {
         assert!(r.demo.rows() > 100);
         assert_eq!(r.student_steps, 0);
         assert_eq!(r.expert_steps as usize, r.demo.rows());
-    }
-
-    #[test]
-    fn morp_rb_labels_what_it_wants_not_the_limited_step_from_the_students_command() {
-        use crate::nav::geom::Point2;
-        use crate::nav::morp::{DeadEnd, LaneResult, LaneStop};
-        let cfg = Config::default();
-        // Centre and right lanes blocked 0.5 m ahead, left free: RB rotates left in place.
-        let lanes: Vec<LaneResult> = (0..7)
-            .map(|k| {
-                let offset_m = (3.0 - k as f64) * 0.09;
-                let blocked = k >= 3;
-                LaneResult {
-                    offset_m,
-                    dead_end: DeadEnd {
-                        range_m: if blocked { 0.5 } else { 3.0 },
-                        lateral_m: offset_m,
-                        row: Some(300),
-                        reason: if blocked {
-                            LaneStop::ObstacleRising
-                        } else {
-                            LaneStop::Free
-                        },
-                        ground_samples: 5,
-                    },
-                }
-            })
-            .collect();
-        let cell = Arc::new(Mutex::new(LabelCell {
-            t_s: 0.0,
-            label: VelocityCommand::STOP,
-            writer: NativeDemoWriter::new(7, 0),
-            student_steps: 0,
-            expert_steps: 0,
-            rb_labels: 0,
-        }));
-        let labels = Labels {
-            rb_near_m: 100.0,
-            ..Labels::default()
-        };
-        let mut policy = LabellingPolicy {
-            student: None,
-            beta: 1.0,
-            rng: rand_chacha::ChaCha8Rng::seed_from_u64(1),
-            robot: cfg.robot.clone(),
-            cell: cell.clone(),
-            memory: None,
-            rb: Some((
-                MorpRb::new(cfg.rb.clone(), cfg.robot.clone()).unwrap(),
-                labels.rb_near_m,
-            )),
-        };
-        // The student was rotating right at full rate.
-        let spinning_right = VelocityCommand::new(0.0, -cfg.rb.turn_radps);
-        let input = PolicyInput {
-            lanes: &lanes,
-            goal_in_robot: Point2::new(3.0, 0.0),
-            velocity_now: spinning_right,
-            last_command: spinning_right,
-            dt_s: 1.0 / 30.0,
-        };
-        let executed = policy.decide(&input);
-        let c = cell.lock().unwrap();
-        let row = c.writer.text().lines().nth(1).unwrap().to_string();
-        let label_w: f64 = row.split(',').nth(6).unwrap().parse().unwrap();
-        // The label is the full left rotation; the command executed is limited from the right one.
-        assert!((label_w - cfg.rb.turn_radps).abs() < 1e-3, "{row}");
-        assert!(executed.angular_radps < 0.0, "{executed:?}");
-        assert_eq!(c.rb_labels, 1);
     }
 
     #[test]

@@ -400,13 +400,12 @@ impl MorpRb {
     }
 }
 
-impl MorpRb {
-    /// The command the lane logic wants for `input`, before the robot's speed and acceleration
-    /// limits ([`LocalPolicy::decide`] applies them). Updates the memory and the rotation latch
-    /// like `decide`: call one of the two per decision. DAgger labels are these: a student
-    /// turning the wrong way is labelled by where its teacher turns, not by the small step
-    /// towards it the acceleration limit allows from the student's own command.
-    pub fn wanted(&mut self, input: &PolicyInput) -> VelocityCommand {
+impl LocalPolicy for MorpRb {
+    fn name(&self) -> &'static str {
+        "morp-rb"
+    }
+
+    fn decide(&mut self, input: &PolicyInput) -> VelocityCommand {
         let mut seen = std::mem::take(&mut self.seen);
         self.remember(input, &mut seen);
         let p = &self.params;
@@ -444,17 +443,6 @@ impl MorpRb {
         self.last_rotation =
             (wanted.linear_mps == 0.0 && wanted.angular_radps != 0.0).then(|| side_of(wanted.angular_radps));
         self.last_action = Some(action);
-        wanted
-    }
-}
-
-impl LocalPolicy for MorpRb {
-    fn name(&self) -> &'static str {
-        "morp-rb"
-    }
-
-    fn decide(&mut self, input: &PolicyInput) -> VelocityCommand {
-        let wanted = self.wanted(input);
         limit_command(wanted, input.last_command, input.dt_s, &self.robot)
     }
 
