@@ -104,6 +104,55 @@ fn train_on_original_demos_writes_a_model_curves_and_holds_out_by_file() {
     assert!(info["validation_rmse"].is_array());
 }
 
+/// Rollouts take a fixed simulated latency per decision (`--latency-ms`), so one recipe gives
+/// one model: before, the measured compute time moved rollouts and two runs differed.
+#[test]
+fn dagger_training_repeats_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let train = |name: &str| -> Vec<u8> {
+        let out = dir.path().join(name);
+        ok(&dpoom(&[
+            "train",
+            "--expert-episodes",
+            "2",
+            "--dagger",
+            "--iterations",
+            "1",
+            "--episodes-per-iteration",
+            "2",
+            "--epochs",
+            "2",
+            "--dagger-epochs",
+            "2",
+            "--seed",
+            "5",
+            "--rb-labels-near-m",
+            "100",
+            "--jobs",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+        std::fs::read(&out).unwrap()
+    };
+    let first = train("a.safetensors");
+    assert!(
+        first == train("b.safetensors"),
+        "two runs of one recipe gave different models"
+    );
+    // The flag is checked.
+    let o = dpoom(&[
+        "train",
+        "--expert-episodes",
+        "1",
+        "--latency-ms=-1",
+        "--out",
+        "x.safetensors",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--latency-ms -1"), "{err}");
+}
+
 #[test]
 fn bad_models_and_demos_are_refused_with_the_file_named() {
     let dir = tempfile::tempdir().unwrap();
