@@ -140,17 +140,19 @@ fn dagger_training_repeats_byte_for_byte() {
         first == train("b.safetensors"),
         "two runs of one recipe gave different models"
     );
-    // The flag is checked.
+    // The flag is checked (before any rollout, so nothing is written).
+    let refused = dir.path().join("refused.safetensors");
     let o = dpoom(&[
         "train",
         "--expert-episodes",
         "1",
         "--latency-ms=-1",
         "--out",
-        "x.safetensors",
+        refused.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--latency-ms -1"), "{err}");
+    assert!(!refused.exists());
 }
 
 #[test]

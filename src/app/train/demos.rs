@@ -58,18 +58,19 @@ pub struct Sample {
 
 impl Demo {
     /// The demonstration mirrored left to right ([`Step::mirrored`], labels' turn rates
-    /// negated); `None` for the original layout.
+    /// negated); `None` for the original layout, whose state is in the world frame.
     pub fn mirrored(&self) -> Option<Demo> {
+        if self.layout == InputLayout::OriginalGazebo {
+            return None;
+        }
         let rows = self
             .rows
             .iter()
-            .map(|r| {
-                Some(DemoRow {
-                    step: r.step.mirrored(self.layout)?,
-                    label: [r.label[0], -r.label[1]],
-                })
+            .map(|r| DemoRow {
+                step: r.step.mirrored(),
+                label: [r.label[0], -r.label[1]],
             })
-            .collect::<Option<Vec<_>>>()?;
+            .collect();
         Some(Demo {
             path: self.path.clone(),
             layout: self.layout,

@@ -320,21 +320,19 @@ pub struct Step {
 }
 
 impl Step {
-    /// The same step in a world mirrored left to right, for a native layout: lanes in reverse
+    /// The same step of a native layout in a world mirrored left to right: lanes in reverse
     /// order, the left and right side sectors swapped, the turn rate and the goal bearing's
-    /// sine negated. `None` for the original layout, whose state is in the world frame.
-    pub fn mirrored(&self, layout: InputLayout) -> Option<Step> {
-        if layout == InputLayout::OriginalGazebo {
-            return None;
-        }
+    /// sine negated. (The original layout's state is in the world frame and has no mirror
+    /// image; its files refuse to mirror as a whole.)
+    pub fn mirrored(&self) -> Step {
         let k = self.sectors.len() / 2;
         let (left, right) = self.sectors.split_at(k);
-        Some(Step {
+        Step {
             dead_ends: self.dead_ends.iter().rev().copied().collect(),
             sectors: right.iter().chain(left).copied().collect(),
             command: [self.command[0], -self.command[1]],
             state: [self.state[0], -self.state[1], self.state[2]],
-        })
+        }
     }
 }
 
