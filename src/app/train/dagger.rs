@@ -104,7 +104,8 @@ impl LocalPolicy for LabellingPolicy {
             // RB decides every step, so its memory and hysteresis follow the whole run. Its label
             // is its command after the robot's acceleration limits, from the command in effect:
             // labelling what it wants before them (a full reversal where the limit allows a step)
-            // gave students of 0.894 and 0.865 on paper-static against 0.904-0.919 (session 14).
+            // gave students of 0.894 and 0.865 on paper-static, against 0.890 and 0.923 for these
+            // limited labels (session 14, README).
             let rb_cmd = rb.decide(input);
             let lanes_m: &[f64] = if seen_m.is_empty() { &ranges } else { seen_m };
             let clearance_m = super::demos::nearest_finite_m(lanes_m.iter().chain(sectors_m).copied());
